@@ -21,12 +21,23 @@ given.  A task written without ``value`` gets ``PRIORITY_VALUE * priority``
 A task written with ``deadline`` (finish-by, seconds) instead of ``window``
 gets ``window = [arrival, deadline - duration]``: service must start early
 enough to finish by the deadline.  Both mappings live in the scenario loader.
+
+Reserved slots (tasks submitted to a running swarm): every array here has one
+column per catalogue entry, and every robot's CBBA tables are sized by it, so
+the catalogue cannot grow.  A live fleet is built with ``with_slots``: the
+scenario's tasks followed by ``reserved_slot`` placeholders, whose skill no
+robot has (so nobody can bid on them) and whose arrival never comes.  A task
+submitted later *fills* the first free slot in place (``install``): its row
+and column of every array are written before any bidder is told the task is
+known, so no bid ever reads a half-written slot.  Robots fill slots in the
+order the ledger commits the submissions, so slot ``j`` is the same task on
+every replica.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -38,6 +49,10 @@ BATTERY_FLOOR = 20.0
 
 PRIORITY_VALUE = 20.0
 """Value per priority level for tasks given without an explicit value."""
+
+SLOT_PREFIX = "~slot"
+"""Ids of reserved slots; ``SLOT_SKILL`` is a skill no scenario can give a robot."""
+SLOT_SKILL = "~"
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -154,9 +169,93 @@ class Fleet:
     def n_robots(self) -> int:
         return len(self.robots)
 
+    def free_slot(self) -> int | None:
+        """The first reserved slot not yet filled, or None when all are taken."""
+        return next((j for j, t in enumerate(self.tasks) if t.id.startswith(SLOT_PREFIX)), None)
+
+    def install(
+        self,
+        task: Task,
+        robot_task: FloatArray | None = None,
+        task_task: FloatArray | None = None,
+    ) -> int:
+        """Fill the first free slot with ``task`` in place; returns its index.
+
+        ``robot_task`` (one distance per robot) and ``task_task`` (one per
+        catalogue entry, symmetric) are the new task's travel distances;
+        straight lines when None.  Refuses a duplicate id or a full catalogue.
+        """
+        if task.id in self.task_index or task.id.startswith(SLOT_PREFIX):
+            raise UsageError(f"task {task.id!r}: the catalogue already has this id")
+        j = self.free_slot()
+        if j is None:
+            raise UsageError(f"task {task.id!r}: no free slot (all {self.n_tasks} are taken)")
+        here = np.array(task.position, dtype=float)
+        robots = np.array([r.position for r in self.robots], dtype=float)
+        others = np.array([t.position for t in self.tasks], dtype=float)
+        self.robot_task_distance[:, j] = (
+            np.hypot(*(robots - here).T) if robot_task is None else robot_task
+        )
+        legs = np.hypot(*(others - here).T) if task_task is None else np.array(task_task)
+        legs[j] = 0.0
+        self.task_task_distance[j, :] = legs
+        self.task_task_distance[:, j] = legs
+        for name in ("earliest", "latest", "duration", "value", "discount"):
+            getattr(self, name)[j] = getattr(task, name)
+        self.capability[:, j] = [capable(r, task) for r in self.robots]
+        del self.task_index[self.tasks[j].id]
+        self.task_index[task.id] = j
+        object.__setattr__(self, "tasks", (*self.tasks[:j], task, *self.tasks[j + 1 :]))
+        return j
+
+    def set_battery(self, robot: int, percent: float, charging: bool = False) -> bool:
+        """A robot's battery changed: recompute its capability row (all false while
+        ``charging``); True if the row changed."""
+        updated = replace(self.robots[robot], battery=percent)
+        row = np.array([capable(updated, t) and not charging for t in self.tasks], dtype=bool)
+        changed = bool((row != self.capability[robot]).any())
+        object.__setattr__(
+            self, "robots", (*self.robots[:robot], updated, *self.robots[robot + 1 :])
+        )
+        self.capability[robot] = row
+        return changed
+
     @property
     def n_tasks(self) -> int:
         return len(self.tasks)
+
+
+def reserved_slot(k: int, position: tuple[float, float]) -> Task:
+    """Placeholder ``k``: nobody can take it (``SLOT_SKILL``) and it never arrives."""
+    return Task(
+        id=f"{SLOT_PREFIX}{k}",
+        position=position,
+        skill=SLOT_SKILL,
+        value=1.0,
+        discount=0.0,
+        earliest=0.0,
+        latest=np.inf,
+        duration=0.0,
+        arrival=np.inf,
+    )
+
+
+def with_slots(fleet: Fleet, slots: int) -> Fleet:
+    """The same fleet with ``slots`` reserved placeholders after its tasks."""
+    if slots < 0:
+        raise UsageError(f"slots: expected a count >= 0, got {slots}")
+    at = fleet.robots[0].position if fleet.robots else (0.0, 0.0)
+    n = fleet.n_tasks
+    robot_task = np.zeros((fleet.n_robots, n + slots))
+    robot_task[:, :n] = fleet.robot_task_distance
+    task_task = np.zeros((n + slots, n + slots))
+    task_task[:n, :n] = fleet.task_task_distance
+    return Fleet(
+        fleet.robots,
+        (*fleet.tasks, *(reserved_slot(k, at) for k in range(slots))),
+        roadmap_robot_task=robot_task,
+        roadmap_task_task=task_task,
+    )
 
 
 def _pairwise(a: FloatArray, b: FloatArray) -> FloatArray:

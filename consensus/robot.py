@@ -30,6 +30,18 @@ sends ``Forward(command)`` to the one it knows, and retries every
    return to the auction.  ``max_drift`` is a *relative* rate bound
    (``consensus.ledger.relative_drift``).
 
+Tasks submitted to a running swarm (``submit``) travel as ``AddTask`` through
+the log like arrivals do; a committed one that is not yet in the catalogue
+fills the next reserved slot (``Fleet.install``) on every replica, in log
+order, and only then enters the auction.  ``travel`` gives its distances
+(straight lines when None; the live agent passes the floor's roadmap).
+
+Battery (``battery``): below ``BATTERY_FLOOR`` the robot stops bidding -- its
+capability row goes false, so its bundle drains as if outbid -- and is
+``charging`` until it is back at ``RESUME_PERCENT``.  Work it already holds a
+committed claim for is finished first; the driver sends it to a dock once it
+has no work.
+
 Every handler returns an ``Output``: the CBBA broadcast, unicast ``sends``
 (Raft messages and forwards), the Raft ``Ready``s to persist *before* any
 send, and trace ``events`` (DESIGN §5).  ``applied`` lists every committed
@@ -48,7 +60,7 @@ import numpy as np
 from consensus.async_cbba import AsyncBidder, AsyncConfig, Output
 from consensus.cbba import NONE
 from consensus.errors import UsageError
-from consensus.fleet import Fleet
+from consensus.fleet import BATTERY_FLOOR, Fleet, FloatArray, Task
 from consensus.ledger import Applied, Ledger, LedgerBugs, relative_drift
 from consensus.ledger_commands import (
     AddTask,
@@ -74,6 +86,11 @@ from consensus.raft_types import BecameLeader
 
 Encode = Callable[[Any], bytes]
 Decode = Callable[[bytes], Any]
+Travel = Callable[[Task], tuple[FloatArray, FloatArray]]
+"""A new task's distances: from every robot, and to every catalogue entry."""
+
+RESUME_PERCENT = 80.0
+"""A charging robot bids again once its battery is back to this."""
 
 
 @message("ledger.forward")
@@ -137,8 +154,10 @@ class RobotNode:
         cbba: AsyncConfig | None = None,
         known: np.ndarray | None = None,
         restore: PersistentState | None = None,
+        travel: Travel | None = None,
     ) -> None:
         self.fleet, self.index, self.limit = fleet, robot, bundle_limit
+        self.travel, self.charging = travel, False
         self.id = fleet.robots[robot].id
         self.encode, self.decode, self.config = encode, decode, config
         self.cbba = AsyncBidder(
@@ -173,6 +192,25 @@ class RobotNode:
     def on_task(self, task: int, now: float) -> Output:
         if self.ledger.task_status(self.fleet.tasks[task].id) in (None, "open"):
             self._relay(self.cbba.on_task(task, now))
+        return self._flush()
+
+    def submit(self, spec: TaskSpec, now: float) -> Output:
+        """A task submitted to the swarm: commit it through the log (see module doc)."""
+        if spec.id not in self.fleet.task_index and self.ledger.task_status(spec.id) is None:
+            self._submit(f"add:{spec.id}", AddTask(task=spec), now)
+        return self._flush()
+
+    def battery(self, percent: float, now: float) -> Output:
+        """The robot's battery reading: start or end charging (module doc)."""
+        was = self.charging
+        if percent < BATTERY_FLOOR:
+            self.charging = True
+        elif percent >= RESUME_PERCENT:
+            self.charging = False
+        if self.fleet.set_battery(self.index, percent, self.charging) and self.charging:
+            self._withdraw()
+        if self.charging != was:
+            self._event("charging" if self.charging else "charged", battery=round(percent, 1))
         return self._flush()
 
     def emergency_stop(self, origin: str, now: float) -> Output:
@@ -304,6 +342,16 @@ class RobotNode:
 
     def _applied_add_task(self, command: AddTask, verdict: Applied, now: float) -> None:
         self._settled(f"add:{command.task.id}", now)
+        if not verdict.accepted or command.task.id in self.fleet.task_index:
+            return  # a duplicate, or a scenario task this catalogue already has
+        if self.fleet.free_slot() is None:
+            self._event("task_dropped", task=command.task.id, reason="no free slot")
+            return
+        task = command.task.to_task()
+        j = self.fleet.install(task, *(self.travel(task) if self.travel else (None, None)))
+        self._event("task_added", task=task.id, slot=j)
+        if not self.stopped:
+            self._relay(self.cbba.on_task(j, now))
 
     def _applied_claim(self, command: Claim, verdict: Applied, now: float) -> None:
         if command.robot == self.id:
@@ -339,6 +387,14 @@ class RobotNode:
             self.cbba.state.winners[j] = NONE if holder is None else self.fleet.robot_index[holder]
             self.cbba.state.winning_bids[j] = 0.0
             self.cbba.bidder.release_outbid()
+
+    def _withdraw(self) -> None:
+        """Give up the whole bundle (not committed claims): every task in it goes
+        back to no winner, which the next rebroadcast tells the others (Table 1:
+        the sender says none of a task the receiver thought it won -> update)."""
+        for j in self.cbba.bidder.bundle:
+            self.cbba.state.winners[j], self.cbba.state.winning_bids[j] = NONE, 0.0
+        self.cbba.bidder.release_outbid()
 
     def _reopen(self, task_id: str, expired: str | None) -> None:
         j = self.fleet.task_index[task_id]

@@ -20,8 +20,14 @@ second the agent writes ``DIR/status/r3.json`` for the dashboard.  SIGTERM
 ends the loop cleanly; the final trace line is the applied log, for
 ``swarm check``.
 
-Tasks are executed as in the simulator -- the work takes the task's
-duration -- because the pymunk world process is not built yet.
+With a floor (``config.json`` ``world``), the agent's ``World`` link sends
+the robot's goal to the floor process and reads back its pose and battery:
+work starts on arrival and takes the task's duration; bids use the floor's
+roadmap distances (the travel model the robots drive); the battery goes to
+``RobotNode.battery``, and a charging robot with no work drives to the
+nearest dock.  Without a floor the work is the duration alone.  Tasks
+submitted to the running swarm arrive through ``RUN/inbox`` (``swarm.submit``)
+and fill the reserved slots (``config.json`` ``submit_slots``).
 """
 
 from __future__ import annotations
@@ -40,13 +46,16 @@ import numpy as np
 import zmq
 
 from consensus.errors import PeerError
+from consensus.fleet import Fleet, Task, with_slots
 from consensus.robot import NodeConfig, RobotNode
 from netsim.sim import default_voters
 from swarm import wire
 from swarm.floor import Goal, Halt, Pose
 from swarm.scenario import Scenario, loads
+from swarm.submit import read_inbox
 from swarm.transport import Transport
 from swarm.wal import WriteAheadLog
+from swarm.world import Roadmap
 
 TICK_S = 0.1
 PEER_WAIT_S = 20.0
@@ -60,18 +69,58 @@ class Agent:
         self.run, self.id = run, robot_id
         self.config = json.loads((run / "config.json").read_text())
         self.scenario: Scenario = loads(self.config["scenario"], "config.json")
-        self.fleet = self.scenario.fleet()
+        self.roadmap = Roadmap(self.scenario.world) if self.config.get("world") else None
+        self.fleet = with_slots(self._fleet(), int(self.config.get("submit_slots", 0)))
+        self.inbox_seen: set[str] = set()
         self.index = self.fleet.robot_index[robot_id]
         self.epoch, self.stop = float(self.config["epoch"]), False
+        self.clock = Clock()
         self.net_version: Any = None
         self.transport = Transport(
-            robot_id, "tcp://127.0.0.1:0", {}, self.scenario.network.link, self.config["seed"]
+            robot_id,
+            self._endpoint(),
+            {},
+            self.scenario.network.link,
+            self.config["seed"],
         )
         self.announced = np.zeros(self.fleet.n_tasks, dtype=bool)
         self.trace = open(run / "trace" / f"{robot_id}.jsonl", "a", encoding="utf-8")  # noqa: SIM115
         self.wal = WriteAheadLog.open(run / "wal" / robot_id)
         self.node = self._node()
         self.world: World | None = World(self) if self.config.get("world") else None
+
+    def _endpoint(self) -> str:
+        """Where to bind: the config's fixed endpoint (``swarm.standalone``, any host);
+        after a restart the one this robot published before (its peers know it);
+        else a free loopback port."""
+        published = self.run / "endpoints" / self.id
+        if "bind" in self.config:
+            return str(self.config["bind"])
+        return published.read_text() if published.exists() else "tcp://127.0.0.1:0"
+
+    def _fleet(self) -> Fleet:
+        """The scenario's fleet; on a floor, with roadmap distances (bids use the
+        travel model the robots drive)."""
+        if self.roadmap is None:
+            return self.scenario.fleet()
+        robots, tasks = self.scenario.robots, self.scenario.tasks
+        starts, ends = [r.position for r in robots], [t.position for t in tasks]
+        return Fleet(
+            robots,
+            tasks,
+            roadmap_robot_task=self.roadmap.distances(starts, ends),
+            roadmap_task_task=self.roadmap.distances(ends, ends),
+        )
+
+    def travel(self, task: Task) -> tuple[Any, Any]:
+        """A submitted task's distances from every robot and to every catalogue entry."""
+        assert self.roadmap is not None
+        here = [task.position]
+        starts = [r.position for r in self.fleet.robots]
+        return (
+            self.roadmap.distances(starts, here)[:, 0],
+            self.roadmap.distances(here, [t.position for t in self.fleet.tasks])[0],
+        )
 
     def _node(self) -> RobotNode:
         ids = [r.id for r in self.fleet.robots]
@@ -82,7 +131,7 @@ class Agent:
             self.fleet,
             self.index,
             self.scenario.bundle_limit,
-            time.monotonic(),
+            self.clock.now(),
             voters=voters,
             learners=learners,
             rng=rng,
@@ -90,6 +139,7 @@ class Agent:
             decode=wire.decode,
             config=NodeConfig(drive=bool(self.config.get("world"))),
             restore=self.wal.load(),
+            travel=self.travel if self.roadmap is not None else None,
         )
 
     # -- start-up -----------------------------------------------------------------
@@ -98,7 +148,7 @@ class Agent:
         (self.run / "endpoints" / f".{self.id}").write_text(self.transport.endpoint)
         (self.run / "endpoints" / f".{self.id}").replace(mine)  # peers never read half
         peers = [r.id for r in self.fleet.robots if r.id != self.id]
-        deadline = time.monotonic() + PEER_WAIT_S
+        deadline = self.peer_deadline()
         while time.monotonic() < deadline:
             files = {p: self.run / "endpoints" / p for p in peers}
             if all(f.exists() for f in files.values()):
@@ -106,13 +156,20 @@ class Agent:
                     self.transport.add_peer(peer, f.read_text())
                 return
             time.sleep(0.05)
-        raise SystemExit(f"agent {self.id}: peers did not publish endpoints in {PEER_WAIT_S} s")
+        raise SystemExit(f"agent {self.id}: peers did not publish endpoints by the deadline")
+
+    def peer_deadline(self) -> float:
+        """When to stop waiting for peers (monotonic): ``peer_wait_s`` of config.json
+        (default ``PEER_WAIT_S``) past the shared epoch, so a fleet given a later epoch
+        to start in (many processes) also waits longer for its last peer."""
+        wait = float(self.config.get("peer_wait_s", PEER_WAIT_S))
+        return time.monotonic() + max(0.0, self.epoch - time.time()) + wait
 
     # -- the loop -----------------------------------------------------------------
     def loop(self) -> None:
         while time.time() < self.epoch:
             time.sleep(0.01)
-        self.perform(self.node.on_start(time.monotonic()))
+        self.perform(self.node.on_start(self.clock.now()))
         next_tick, next_status = time.monotonic(), 0.0
         end = self.epoch + float(self.config["duration_s"])
         while not self.stop and time.time() < end:
@@ -120,14 +177,15 @@ class Agent:
             for sender, frame in self.transport.receive(due - time.monotonic()):
                 self.deliver(sender, frame)
             self.transport.flush()
-            now = time.monotonic()
-            if now >= next_tick:
+            if time.monotonic() >= next_tick:
+                next_tick = time.monotonic() + TICK_S
+                now = self.clock.now()  # the robot's own clock (clock_skew faults)
                 self.control(now)
                 self.arrivals(now)
+                self.submitted(now)
                 self.perform(self.node.on_tick(now))
                 if self.world is not None:
                     self.world.tick(now)
-                next_tick = now + TICK_S
             if time.time() >= next_status:
                 self.status()
                 next_status = time.time() + 1.0
@@ -144,7 +202,9 @@ class Agent:
         self.transport.blocked = {b for a, b in net.get("blocked", []) if a == self.id}
         loss = net.get("loss")
         model = self.scenario.network.link
-        self.transport.set_model(model if loss is None else replace(model, loss=float(loss)))
+        extra = {b: float(p) for a, b, p in net.get("extra_loss", []) if a == self.id}
+        self.transport.set_model(model if loss is None else replace(model, loss=float(loss)), extra)
+        self.clock.set_rate(1.0 + float(net.get("clock_skew", {}).get(self.id, 0.0)))
         if net.get("estop"):
             self.perform(self.node.emergency_stop("launcher", now))
 
@@ -157,7 +217,7 @@ class Agent:
         except PeerError:
             self.transport.counts["dropped:malformed"] += 1
             return
-        self.perform(self.node.on_message(msg, time.monotonic(), sender))
+        self.perform(self.node.on_message(msg, self.clock.now(), sender))
 
     def arrivals(self, now: float) -> None:
         elapsed = time.time() - self.epoch
@@ -165,6 +225,11 @@ class Agent:
             if not self.announced[j] and task.arrival <= elapsed:
                 self.announced[j] = True
                 self.perform(self.node.on_task(j, now))
+
+    def submitted(self, now: float) -> None:
+        """Tasks the launcher accepted (``swarm.submit``): commit them through the log."""
+        for spec in read_inbox(self.run / "inbox", self.inbox_seen):
+            self.perform(self.node.submit(spec, now))
 
     def perform(self, out: Any) -> None:
         for ready in out.persist:  # durable (fsync) before any message leaves
@@ -185,7 +250,9 @@ class Agent:
         node = self.node
         work = node.work.task if node.work else None
         status = {
-            "health": "stopped" if node.stopped else "operational",
+            "health": "stopped"
+            if node.stopped
+            else ("charging" if node.charging else "operational"),
             "robot": self.id,
             "role": node.raft.role,
             "term": node.raft.term,
@@ -211,12 +278,27 @@ class Agent:
         self.transport.close()
 
 
+class Clock:
+    """The robot's local clock: monotonic time at ``rate`` seconds per real second
+    (1 unless a ``clock_skew`` fault is in force; rate changes are continuous)."""
+
+    def __init__(self) -> None:
+        self.real = self.local = time.monotonic()
+        self.rate = 1.0
+
+    def now(self) -> float:
+        return self.local + (time.monotonic() - self.real) * self.rate
+
+    def set_rate(self, rate: float) -> None:
+        self.local, self.real, self.rate = self.now(), time.monotonic(), rate
+
+
 class World:
     """The agent's link to the floor process: its pose in, its goal out (keep-alive)."""
 
     def __init__(self, agent: Agent) -> None:
         self.agent, run = agent, agent.run
-        deadline = time.monotonic() + PEER_WAIT_S
+        deadline = agent.peer_deadline()
         names = [run / "endpoints" / n for n in ("world-pub", "world-cmd")]
         while not all(p.exists() for p in names) and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -231,33 +313,43 @@ class World:
         self.pose: Any = None
         self.battery = agent.fleet.robots[agent.index].battery
         self.driving = False
+        self.docks = list(agent.scenario.world.docks)
 
     def tick(self, now: float) -> None:
-        self._poses()
-        work = self.agent.node.work
-        if work is None:
-            if self.driving:
-                self._send(Halt(robot=self.agent.id))
-                self.driving = False
-            return
-        x, y = self.agent.fleet.tasks[self.agent.fleet.task_index[work.task]].position
+        """Drive to the task being worked on; with none, to a dock while charging."""
+        node = self.agent.node
+        if self._poses():
+            self.agent.perform(node.battery(self.battery, now))
+        if node.work is not None:
+            task = node.work.task
+            x, y = self.agent.fleet.tasks[self.agent.fleet.task_index[task]].position
+            self._go(x, y, now)
+            if self.pose is not None and math.dist((self.pose.x, self.pose.y), (x, y)) < ARRIVE_M:
+                node.arrived(now)
+        elif node.charging and self.pose is not None and self.docks:
+            self._go(*min(self.docks, key=lambda d: math.dist(d, (self.pose.x, self.pose.y))), now)
+        elif self.driving:
+            self._send(Halt(robot=self.agent.id))
+            self.driving = False
+
+    def _go(self, x: float, y: float, now: float) -> None:
         self._send(Goal(robot=self.agent.id, x=float(x), y=float(y), heartbeat=now))
         self.driving = True
-        if self.pose is not None and math.dist((self.pose.x, self.pose.y), (x, y)) < ARRIVE_M:
-            self.agent.node.arrived(now)
 
-    def _poses(self) -> None:
+    def _poses(self) -> bool:
+        """Take every pose waiting; True if there was one."""
+        fresh = False
         while True:
             try:
                 _, frame = self.sub.recv_multipart(zmq.NOBLOCK)
             except zmq.Again:
-                return
+                return fresh
             try:
                 pose = wire.decode(frame)
             except PeerError:
                 continue
             if isinstance(pose, Pose):
-                self.pose, self.battery = pose, pose.battery
+                self.pose, self.battery, fresh = pose, pose.battery, True
 
     def _send(self, msg: Any) -> None:
         try:

@@ -3,9 +3,9 @@
 Subcommands: ``run`` (the main job: one process per robot, live), ``allocate``
 (one allocation, CBBA or a centralised baseline), ``sim`` (the deterministic
 simulator), ``faults`` (seeded fault campaigns with safety checks), ``check``
-(a trace), and the live controls ``status``, ``net``, ``kill``, ``pause``,
-``resume``, ``estop``.  A bad scenario or argument prints one line naming the
-file and field and exits 2.
+(a trace), the live controls ``status``, ``net``, ``kill``, ``pause``,
+``resume``, ``estop`` and ``submit``, and ``agent`` (one robot by hand).  A bad
+scenario or argument prints one line naming the file and field and exits 2.
 """
 
 from __future__ import annotations
@@ -68,7 +68,14 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--duration", type=float, default=None, help="seconds (live)")
     run.add_argument("--trace", default="swarm-trace.jsonl", help="merged trace (live)")
+    run.add_argument(
+        "--tasks", default=None, help="JSON list of tasks to submit (each with arrival_s)"
+    )
     run.set_defaults(handler=_run)
+    agent = sub.add_parser("agent", help="one robot process started by hand (multi-host)")
+    agent.add_argument("--id", required=True, help="this robot's id in the scenario")
+    agent.add_argument("--config", required=True, help="agent config TOML (swarm.standalone)")
+    agent.set_defaults(handler=_agent)
     _control_commands(sub)
     from experiments.runner import register as register_experiments
 
@@ -163,7 +170,12 @@ def _control_commands(sub: Any) -> None:
         cmd.set_defaults(handler=lambda a, n=name: _control(a, {"cmd": n, "robot": a.robot}))
     estop = sub.add_parser("estop", help="emergency stop: every robot stops at once")
     estop.set_defaults(handler=lambda a: _control(a, {"cmd": "estop"}))
-    for parser in (status, net, estop, *(sub.choices[n] for n in ("kill", "pause", "resume"))):
+    submit = sub.add_parser("submit", help="add tasks (a JSON list) to the running swarm")
+    submit.add_argument("tasks", help="JSON file: [{id, position, skill, ...}, ...]")
+    submit.add_argument("--json", action="store_true", help="the reply as one JSON object")
+    submit.set_defaults(handler=_submit)
+    controls = ("kill", "pause", "resume")
+    for parser in (status, net, estop, submit, *(sub.choices[n] for n in controls)):
         parser.add_argument("--run", default=None, help="run directory (default: the newest)")
 
 
@@ -186,14 +198,40 @@ def _net(args: argparse.Namespace) -> int:
 
 
 def _control(args: argparse.Namespace, message: dict[str, Any]) -> int:
+    print(json.dumps(_request(args, message), indent=1) if message["cmd"] == "status" else "ok")
+    return 0
+
+
+def _request(args: argparse.Namespace, message: dict[str, Any]) -> dict[str, Any]:
     from swarm.control import request
 
     try:
-        reply = request(message, args.run)
+        return request(message, args.run)
     except FileNotFoundError:
-        raise UsageError("no running swarm found (start one with: swarm run --live)") from None
-    print(json.dumps(reply, indent=1) if message["cmd"] == "status" else "ok")
-    return 0
+        raise UsageError("no running swarm found (start one with: swarm run)") from None
+
+
+def _submit(args: argparse.Namespace) -> int:
+    """Exit 0 if every task was accepted, 1 if any was refused (each with its reason)."""
+    from swarm.submit import read_tasks
+
+    reply = _request(args, {"cmd": "submit", "tasks": read_tasks(args.tasks)})
+    if args.json:
+        print(json.dumps(reply))
+    else:
+        print(f"accepted {len(reply['accepted'])}: {', '.join(reply['accepted']) or '-'}")
+        for refusal in reply["refused"]:
+            print(f"refused {refusal['id'] or '#' + str(refusal['index'])}: {refusal['reason']}")
+    return 1 if reply["refused"] else 0
+
+
+def _agent(args: argparse.Namespace) -> int:
+    from swarm import agent
+    from swarm.standalone import prepare
+
+    run = prepare(args.config, args.id)
+    print(f"swarm agent {args.id}: run directory {run}", file=sys.stderr)
+    return agent.main(["--id", args.id, "--run", str(run)])
 
 
 def _check(args: argparse.Namespace) -> int:
@@ -210,6 +248,7 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
     from pathlib import Path
 
     from swarm.launch import launch
+    from swarm.submit import read_tasks
 
     duration = args.duration or scenario.duration_s
     if not duration > 0:
@@ -220,7 +259,12 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
             f"on loopback and the pymunk floor for {duration:g} s."
         )
     summary = launch(
-        scenario, text, duration_s=duration, trace_path=Path(args.trace), show=not args.json
+        scenario,
+        text,
+        duration_s=duration,
+        trace_path=Path(args.trace),
+        show=not args.json,
+        tasks=read_tasks(args.tasks, timed=True) if args.tasks else None,
     )
     if args.json:
         print(json.dumps(summary))
@@ -228,7 +272,8 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
         lat = summary["claim_latency_s"]
         print()
         print(
-            f"tasks completed {summary['tasks_completed']}/{summary['tasks_total']}  "
+            f"tasks completed {summary['tasks_completed']}/{summary['tasks_total']} "
+            f"({summary['tasks_submitted']} submitted)  "
             f"distance driven {summary['distance_driven_m'] or 0:.1f} m  "
             f"time-to-claim p50 {lat['p50']} s p95 {lat['p95']} s  "
             f"violations {summary['violations']}  trace {summary['trace']}"

@@ -3,7 +3,8 @@
 The launcher binds a REP socket on a free loopback port and writes its
 endpoint to ``RUN/control`` and the run directory to ``~/.swarm/current`` (or
 ``$SWARM_HOME/current``), so ``swarm status``, ``swarm net ...``, ``swarm
-kill|pause|resume ROBOT`` and ``swarm estop`` find the newest swarm; ``--run
+kill|pause|resume ROBOT``, ``swarm estop`` and ``swarm submit TASKS.json``
+(``swarm.submit``) find the newest swarm; ``--run
 DIR`` names another.  Requests and replies are one JSON object each.
 
 Network changes reach the agents through ``RUN/net.json`` (blocked directed
@@ -13,13 +14,19 @@ quorum: the launcher sets it in ``net.json`` *and* every agent that sees it
 floods an ``EStop`` message to its peers, then stops at once.  kill, pause
 and resume are signals to the agent's PID (SIGKILL, SIGSTOP, SIGCONT).
 Every control action is recorded in ``RUN/trace/launcher.jsonl``.
+
+The scenario's own ``[[faults]]`` schedule is played by the same loop
+(``swarm.live_faults``): its cuts, loss bursts and clock skews are merged
+into ``net.json`` beside the manual settings (``swarm net heal`` lifts the
+manual partition only; a scheduled ``heal`` the scheduled ones), and its
+crash, restart, pause and resume are the same signals, a restart starting the
+agent again.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import signal
 import time
 from pathlib import Path
 from typing import Any
@@ -27,8 +34,16 @@ from typing import Any
 import zmq
 
 from consensus.errors import UsageError
+from swarm.live_faults import LiveFaults
+from swarm.submit import TaskSource
 
 REQUEST_TIMEOUT_MS = 3000
+TRANSITION_EVENTS = {
+    "crash": "robot_crashed",
+    "restart": "robot_restarted",
+    "pause": "robot_paused",
+    "resume": "robot_resumed",
+}
 
 
 def home() -> Path:
@@ -47,10 +62,20 @@ class Control:
         home().mkdir(parents=True, exist_ok=True)
         (home() / "current").write_text(str(self.run))
         self.net: dict[str, Any] = {"blocked": [], "loss": None, "estop": False, "version": 0}
+        """The manual settings (``swarm net ...``); ``net.json`` adds the schedule's."""
+        self.faults = LiveFaults(launch.scenario.faults, [r.id for r in launch.scenario.robots])
+        self.scheduled = self.faults.net() if self.faults.waiting else {}
         self._write_net()
         self.log = open(self.run / "trace" / "launcher.jsonl", "a", encoding="utf-8")  # noqa: SIM115
+        self.source = TaskSource(self.run, launch.scenario, launch.slots)
 
     def serve(self, timeout_s: float) -> None:
+        """Submit file tasks now due, then answer one request if it comes in time."""
+        due = self.launch.due_tasks()
+        if due:
+            self.submit(due)
+        if self.scheduled:
+            self._play()
         if not self.socket.poll(int(timeout_s * 1000)):
             return
         try:
@@ -80,7 +105,18 @@ class Control:
             return self._changed("estop")
         if command in ("kill", "pause", "resume"):
             return self._signal(command, str(request["robot"]))
+        if command == "submit":
+            return self.submit(request["tasks"])
         raise UsageError(f"unknown control command {command!r}")
+
+    def submit(self, tasks: Any) -> dict[str, Any]:
+        """Tasks for the running swarm (``swarm.submit``): accepted ones go to the inbox."""
+        reply = self.source.submit(tasks, time.time() - self.launch.epoch)
+        for tid in reply["accepted"]:
+            self._record("task_submitted", task=tid)
+        for refusal in reply["refused"]:
+            self._record("task_refused", task=refusal["id"], reason=refusal["reason"])
+        return reply
 
     def health(self) -> dict[str, Any]:
         statuses = self.launch.statuses()
@@ -104,11 +140,25 @@ class Control:
     def _signal(self, command: str, robot: str) -> dict[str, Any]:
         if robot not in self.launch.procs:
             raise UsageError(f"{command}: unknown robot {robot!r}")
-        sig = {"kill": signal.SIGKILL, "pause": signal.SIGSTOP, "resume": signal.SIGCONT}[command]
-        self.launch.kill(robot, sig)
-        event = {"kill": "robot_crashed", "pause": "robot_paused", "resume": "robot_resumed"}
-        self._record(event[command], robot=robot)
+        kind = {"kill": "crash"}.get(command, command)
+        self.launch.transition(kind, robot)
+        self._record(TRANSITION_EVENTS[kind], robot=robot)
         return {"ok": True}
+
+    def _play(self) -> None:
+        """The scenario's fault schedule (``swarm.live_faults``): signal, respawn, cut."""
+        done = len(self.faults.applied)
+        for kind, robot in self.faults.step(time.time() - self.launch.epoch):
+            self.launch.transition(kind, robot)
+            self._record(TRANSITION_EVENTS[kind], robot=robot)
+        for fault in self.faults.applied[done:]:
+            if fault.kind not in TRANSITION_EVENTS:
+                self._record(fault.kind, robot=fault.robot, scheduled=True)
+        net = self.faults.net()
+        if net != self.scheduled:
+            self.scheduled = net
+            self.net["version"] += 1
+            self._write_net()
 
     def _changed(self, event: str, **fields: Any) -> dict[str, Any]:
         self.net["version"] += 1
@@ -117,8 +167,15 @@ class Control:
         return {"ok": True}
 
     def _write_net(self) -> None:
+        blocked = {tuple(p) for p in self.net["blocked"] + self.scheduled.get("blocked", [])}
+        net = {
+            **self.net,
+            "blocked": sorted(list(p) for p in blocked),
+            "extra_loss": self.scheduled.get("extra_loss", []),
+            "clock_skew": self.scheduled.get("clock_rate", {}),
+        }
         tmp = self.run / ".net.json"
-        tmp.write_text(json.dumps(self.net))
+        tmp.write_text(json.dumps(net))
         tmp.replace(self.run / "net.json")
 
     def _record(self, event: str, robot: str | None = None, **fields: Any) -> None:

@@ -26,14 +26,17 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from consensus.fleet import Task
 from swarm import trace as traces
 from swarm.control import Control
 from swarm.scenario import Scenario
+from swarm.submit import DEFAULT_SLOTS
 
 START_DELAY_S = 1.5
 GRACE_S = 3.0
@@ -43,19 +46,31 @@ class Launch:
     """One live run: its directory and the processes it owns."""
 
     def __init__(
-        self, scenario: Scenario, text: str, duration_s: float, seed: int, world: bool = True
+        self,
+        scenario: Scenario,
+        text: str,
+        duration_s: float,
+        seed: int,
+        world: bool = True,
+        start_delay_s: float = START_DELAY_S,
+        tasks: list[Any] | None = None,
+        slots: int | None = None,
     ) -> None:
         self.scenario, self.duration = scenario, duration_s
+        self.timed_tasks = sorted(tasks or [], key=lambda t: _arrival(t))
+        """``--tasks FILE`` entries not yet submitted, by ``arrival_s``."""
+        self.slots = max(DEFAULT_SLOTS, len(self.timed_tasks)) if slots is None else slots
         self.run = Path(tempfile.mkdtemp(prefix="swarm-run-"))
         for sub in ("endpoints", "trace", "wal", "status"):
             (self.run / sub).mkdir()
-        self.epoch = time.time() + START_DELAY_S
+        self.epoch = time.time() + start_delay_s  # more processes need longer to start
         config = {
             "scenario": text,
             "seed": seed,
             "epoch": self.epoch,
             "duration_s": duration_s,
             "world": world,
+            "submit_slots": self.slots,
         }
         self.world = world
         (self.run / "config.json").write_text(json.dumps(config))
@@ -70,7 +85,7 @@ class Launch:
             self.procs[robot.id] = self._spawn(robot.id, "swarm.agent", "--id", robot.id)
 
     def _spawn(self, name: str, module: str, *args: str) -> subprocess.Popen[bytes]:
-        with open(self.run / f"{name}.log", "wb") as log:
+        with open(self.run / f"{name}.log", "ab") as log:  # a restart appends
             return subprocess.Popen(
                 [sys.executable, "-m", module, *args, "--run", str(self.run)],
                 stdout=log,
@@ -86,6 +101,13 @@ class Launch:
             watch(self, end)
         while time.time() < end and any(p.poll() is None for p in self.procs.values()):
             self.control.serve(0.2)
+
+    def due_tasks(self) -> list[Any]:
+        """``--tasks FILE`` entries whose ``arrival_s`` has come (taken off the list)."""
+        elapsed = time.time() - self.epoch
+        due = [t for t in self.timed_tasks if _arrival(t) <= elapsed]
+        self.timed_tasks = self.timed_tasks[len(due) :]
+        return [{k: v for k, v in t.items() if k != "arrival_s"} for t in due]
 
     def stop(self) -> None:
         """SIGTERM every child by PID, then SIGKILL stragglers; reap all."""
@@ -108,6 +130,21 @@ class Launch:
     def kill(self, robot: str, sig: int = signal.SIGKILL) -> None:
         os.kill(self.procs[robot].pid, sig)
 
+    def transition(self, kind: str, robot: str) -> None:
+        """crash (SIGKILL, reaped), restart (a new agent process, if it is down),
+        pause (SIGSTOP) or resume (SIGCONT) one robot."""
+        proc = self.procs[robot]
+        if kind == "restart":
+            if proc.poll() is not None:
+                self.procs[robot] = self._spawn(robot, "swarm.agent", "--id", robot)
+            return
+        if proc.poll() is not None:
+            return  # already gone: nothing to signal
+        sig = {"crash": signal.SIGKILL, "pause": signal.SIGSTOP, "resume": signal.SIGCONT}[kind]
+        self.kill(robot, sig)
+        if kind == "crash":
+            proc.wait()
+
     def statuses(self) -> dict[str, dict[str, Any]]:
         out = {}
         for path in sorted((self.run / "status").glob("*.json")):
@@ -122,7 +159,8 @@ class Launch:
         traces.write(events, trace_path)
         problems = traces.check(events)
         done = {e["task"] for e in events if e["event"] == "completion_committed"}
-        latencies = _claim_latencies(events, self.scenario)
+        submitted = self.control.source.accepted
+        latencies = _claim_latencies(events, [*self.scenario.tasks, *submitted])
         counts: dict[str, int] = {}
         for e in events:
             if e["event"] == "applied_log":
@@ -133,7 +171,8 @@ class Launch:
         return {
             "distance_driven_m": distance,
             "tasks_completed": len(done),
-            "tasks_total": len(self.scenario.tasks),
+            "tasks_total": len(self.scenario.tasks) + len(submitted),
+            "tasks_submitted": len(submitted),
             "claim_latency_s": _percentiles(latencies),
             "messages": counts,
             "violations": len(problems),
@@ -145,10 +184,16 @@ class Launch:
 
 
 def launch(
-    scenario: Scenario, text: str, *, duration_s: float, trace_path: Path, show: bool
+    scenario: Scenario,
+    text: str,
+    *,
+    duration_s: float,
+    trace_path: Path,
+    show: bool,
+    tasks: list[Any] | None = None,
 ) -> dict[str, Any]:
     """Run the swarm live; always stops every process it started."""
-    run = Launch(scenario, text, duration_s, scenario.seed)
+    run = Launch(scenario, text, duration_s, scenario.seed, tasks=tasks)
     try:
         run.start()
         run.wait(show)
@@ -157,8 +202,12 @@ def launch(
     return run.summary(trace_path)
 
 
-def _claim_latencies(events: list[dict[str, Any]], scenario: Scenario) -> list[float]:
-    arrival = {t.id: t.arrival for t in scenario.tasks}
+def _arrival(entry: Any) -> float:
+    return float(entry.get("arrival_s", 0.0)) if isinstance(entry, dict) else 0.0
+
+
+def _claim_latencies(events: list[dict[str, Any]], tasks: Sequence[Task]) -> list[float]:
+    arrival = {t.id: t.arrival for t in tasks}
     first: dict[str, float] = {}
     for e in events:
         if e["event"] == "claim_committed" and e["task"] not in first:

@@ -107,14 +107,7 @@ class Scenario:
 
 def load(path: str | Path) -> Scenario:
     """Read and validate a scenario file; ScenarioError names the file and field."""
-    path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
-    return parse(raw, str(path))
+    return parse(s.read_toml(path, ScenarioError), str(path))
 
 
 def loads(text: str, source: str = "<scenario>") -> Scenario:
@@ -173,6 +166,11 @@ def _robot(t: Mapping[str, Any], where: str) -> Robot:
         max_payload=s.number(t, "max_payload", where, math.inf, minimum=0.0, allow_inf=True),
         battery=s.number(t, "battery", where, 100.0, minimum=0.0, maximum=100.0),
     )
+
+
+def parse_task(t: Mapping[str, Any], where: str) -> Task:
+    """One task table (``[[tasks]]`` or a submitted task); UsageError names ``where``."""
+    return _task(t, where)
 
 
 def _task(t: Mapping[str, Any], where: str) -> Task:

@@ -10,12 +10,31 @@ from __future__ import annotations
 
 import json
 import math
+import tomllib
 from collections.abc import Collection, Mapping
+from pathlib import Path
 from typing import Any
 
 from consensus.errors import UsageError
 
 MISSING: Any = object()
+
+
+def read_toml(path: str | Path, error: type[UsageError] = UsageError) -> dict[str, Any]:
+    """A TOML file's tables; ``error`` names the file when it is unreadable or not TOML."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise error(f"{path}: cannot read: {exc.strerror}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise error(f"{path}: not valid TOML: {exc}") from None
+
+
+def in_file(path: str | Path, exc: UsageError) -> UsageError:
+    """``exc`` with the file named in front, unless it names it already."""
+    message = str(exc)
+    return UsageError(message if message.startswith(str(path)) else f"{path}: {message}")
 
 
 def shown(value: Any) -> str:

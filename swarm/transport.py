@@ -22,7 +22,8 @@ from __future__ import annotations
 import heapq
 import time
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
+from dataclasses import replace
 
 import numpy as np
 import zmq
@@ -71,11 +72,13 @@ class Transport:
         self.socket.connect(address)
         self.links[peer] = Link(self.model, _rng(self.seed, self.robot, peer))
 
-    def set_model(self, model: LinkModel) -> None:
-        """Change every outgoing link's model live (e.g. ``swarm net loss 0.2``)."""
-        self.model = model
-        for link in self.links.values():
-            link.model = model
+    def set_model(self, model: LinkModel, extra_loss: Mapping[str, float] | None = None) -> None:
+        """Change every outgoing link's model live (e.g. ``swarm net loss 0.2``);
+        ``extra_loss`` adds a loss burst to some peers' links (independent losses)."""
+        self.model, extra = model, extra_loss or {}
+        for peer, link in self.links.items():
+            p = extra.get(peer, 0.0)
+            link.model = replace(model, loss=1 - (1 - model.loss) * (1 - p)) if p else model
 
     def send(self, to: str, frame: bytes) -> None:
         """Offer one frame to the link model towards ``to``."""

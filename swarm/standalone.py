@@ -1,0 +1,91 @@
+"""``swarm agent --id r3 --config FILE``: one robot process started by hand, e.g. one per host.
+
+Theory of operation
+-------------------
+``swarm run`` starts every robot on one machine and lets the OS pick their
+ports.  Across machines nobody can, so the operator writes one agent config
+that every host shares::
+
+    scenario = "warehouse.toml"        # relative to this file
+    seed = 7                           # optional (default: the scenario's)
+    duration_s = 120                   # optional (default: the scenario's)
+    start_at = 1765620000.0            # optional shared start, Unix seconds
+    run_dir = "swarm-agents"           # optional, relative to this file
+    [endpoints]                        # every robot of the scenario, exactly once
+    r0 = "tcp://10.0.0.1:7100"
+    r1 = "tcp://10.0.0.2:7100"
+
+``prepare`` checks it (one-line errors naming the file and key, exit 2) and
+lays out ``RUN_DIR/ID/`` as the launcher would for that one robot:
+``config.json`` with ``bind`` set to the robot's own endpoint, and
+``endpoints/`` already holding every peer's.  Then the ordinary agent
+(``swarm.agent``) runs in this process: it binds its endpoint (any host), and
+connects to the peers (ZeroMQ reconnects by itself until they are up; sends
+before that fail and are counted under ``ROUTER_MANDATORY``).  Without
+``start_at`` the robot starts ``START_IN_S`` after it is launched.  There is
+no floor process across hosts (``world`` is off: work takes the task's
+duration), and live control (``swarm net``, ``swarm submit``) needs the
+launcher, so a hand-started fleet runs its scenario's task stream.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from consensus.errors import UsageError
+from swarm import schema as s
+from swarm.scenario import load
+
+START_IN_S = 3.0
+KEYS = {"scenario", "seed", "duration_s", "start_at", "run_dir", "endpoints"}
+
+
+def prepare(config_path: str | Path, robot_id: str) -> Path:
+    """The run directory for ``robot_id`` under the agent config; UsageError if bad."""
+    path = Path(config_path)
+    try:
+        return _prepare(s.read_toml(path), path, robot_id)
+    except UsageError as exc:
+        raise s.in_file(path, exc) from None
+
+
+def _prepare(raw: dict[str, Any], path: Path, robot_id: str) -> Path:
+    s.closed(raw, KEYS, "")
+    scenario_path = path.parent / s.string(raw, "scenario", "")
+    scenario = load(scenario_path)
+    endpoints = _endpoints(s.table(raw, "endpoints", ""), [r.id for r in scenario.robots])
+    if robot_id not in endpoints:
+        raise UsageError(f"--id: {robot_id!r} is not a robot of {scenario_path}")
+    run = path.parent / s.string(raw, "run_dir", "", "swarm-agents") / robot_id
+    for sub in ("endpoints", "trace", "wal", "status", "inbox"):
+        (run / sub).mkdir(parents=True, exist_ok=True)
+    for peer, endpoint in endpoints.items():
+        if peer != robot_id:
+            (run / "endpoints" / peer).write_text(endpoint)
+    config = {
+        "scenario": scenario_path.read_text(encoding="utf-8"),
+        "seed": s.integer(raw, "seed", "", scenario.seed, minimum=0),
+        "epoch": s.number(raw, "start_at", "", time.time() + START_IN_S, positive=True),
+        "duration_s": s.number(raw, "duration_s", "", scenario.duration_s, positive=True),
+        "world": False,
+        "bind": endpoints[robot_id],
+    }
+    (run / "config.json").write_text(json.dumps(config))
+    return run
+
+
+def _endpoints(table: Any, robots: list[str]) -> dict[str, str]:
+    out = {}
+    for robot in robots:
+        endpoint = s.string(table, robot, "endpoints")
+        host, _, port = endpoint.removeprefix("tcp://").rpartition(":")
+        if not endpoint.startswith("tcp://") or not host or not port.isdigit() or int(port) == 0:
+            raise s.fail("endpoints", robot, "tcp://HOST:PORT with a fixed port", endpoint)
+        out[robot] = endpoint
+    s.closed(table, set(robots), "endpoints")
+    if len(set(out.values())) != len(out):
+        raise UsageError("endpoints: two robots share an endpoint")
+    return out

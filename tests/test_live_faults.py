@@ -1,0 +1,74 @@
+"""The launcher's live player of a scenario's fault schedule (live issue, req. 2).
+
+``LiveFaults`` is stepped here with made-up elapsed times: no processes, no
+sockets; what it says to signal and what it puts in ``net.json`` is checked
+against the schedule's semantics (``netsim.faults``).
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from netsim.faults import FaultSchedule
+from swarm.live_faults import LiveFaults
+
+ROBOTS = ["r0", "r1", "r2"]
+
+
+def player(*entries: dict) -> LiveFaults:
+    return LiveFaults(FaultSchedule.from_config(list(entries), ROBOTS), ROBOTS)
+
+
+def test_crash_restart_pause_resume_become_process_transitions_once():
+    live = player(
+        {"at": 1.0, "kind": "crash", "robot": "r1"},
+        {"at": 2.0, "kind": "pause", "robot": "r2"},
+        {"at": 3.0, "kind": "restart", "robot": "r1"},
+        {"at": 4.0, "kind": "resume", "robot": "r2"},
+        {"at": 5.0, "kind": "restart", "robot": "r0"},  # restarting a live robot: nothing
+    )
+    assert live.step(0.5) == []
+    assert live.step(1.0) == [("crash", "r1")]
+    assert live.step(1.5) == []
+    assert live.step(3.5) == [("restart", "r1"), ("pause", "r2")]
+    assert live.step(4.0) == [("resume", "r2")]
+    assert live.step(9.0) == []
+    assert [f.kind for f in live.applied] == ["crash", "pause", "restart", "resume", "restart"]
+
+
+def test_a_crash_clears_a_pause_and_is_no_resume():
+    live = player(
+        {"at": 1.0, "kind": "pause", "robot": "r0"},
+        {"at": 2.0, "kind": "crash", "robot": "r0"},
+        {"at": 3.0, "kind": "resume", "robot": "r0"},
+    )
+    assert live.step(1.0) == [("pause", "r0")]
+    assert live.step(2.0) == [("crash", "r0")]
+    assert live.step(3.0) == []
+
+
+def test_partitions_one_way_cuts_and_heal_become_blocked_pairs():
+    live = player(
+        {"at": 1.0, "kind": "partition", "groups": [["r0"], ["r1", "r2"]], "one_way": True},
+        {"at": 2.0, "kind": "heal"},
+    )
+    live.step(1.0)
+    assert live.net()["blocked"] == [["r0", "r1"], ["r0", "r2"]]
+    live.step(2.0)
+    assert live.net() == {"blocked": [], "extra_loss": [], "clock_rate": {}}
+
+
+def test_flaps_follow_their_period_and_bursts_add_loss_per_link():
+    live = player(
+        {"at": 1.0, "kind": "flap", "src": "r0", "dst": "r1", "period": 2.0, "one_way": True},
+        {"at": 1.0, "kind": "loss_burst", "until": 4.0, "loss": 0.5, "links": [["r2", "r0"]]},
+        {"at": 1.0, "kind": "clock_skew", "robot": "r2", "rate": 0.004},
+    )
+    live.step(1.5)
+    assert live.net()["blocked"] == [["r0", "r1"]]
+    assert live.net()["extra_loss"] == [["r2", "r0", 0.5]]
+    assert live.net()["clock_rate"] == {"r2": pytest.approx(0.004)}
+    live.step(3.5)
+    assert live.net()["blocked"] == [], "up during the second period"
+    live.step(5.5)
+    assert live.net()["blocked"] == [["r0", "r1"]] and live.net()["extra_loss"] == []

@@ -1,0 +1,179 @@
+"""Tasks submitted to a running swarm, and batteries that run low (live issue, req. 3-4).
+
+The cores' side: ``Fleet.install`` fills reserved slots, ``RobotNode.submit``
+commits a task through the log and every replica installs it in the same slot,
+and ``RobotNode.battery`` takes a robot out of the auction below the floor.
+The robots here are ``RobotNode``s joined by a lossless in-test network that
+delivers every message at once, so what is asserted is the protocol, not luck.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from consensus.errors import UsageError
+from consensus.fleet import BATTERY_FLOOR, SLOT_PREFIX, Fleet, Robot, Task, with_slots
+from consensus.ledger_commands import TaskSpec
+from consensus.robot import RESUME_PERCENT, RobotNode
+from swarm import wire
+
+TICK = 0.1
+
+
+def robot(rid: str, x: float, skills: tuple[str, ...] = ("pick",), battery: float = 100.0):
+    return Robot(id=rid, position=(x, 0.0), speed=1.0, skills=frozenset(skills), battery=battery)
+
+
+def task(tid: str, x: float, skill: str = "pick") -> Task:
+    return Task(
+        id=tid,
+        position=(x, 0.0),
+        skill=skill,
+        value=50.0,
+        discount=0.01,
+        earliest=0.0,
+        latest=math.inf,
+        duration=1.0,
+    )
+
+
+def test_reserved_slots_are_unbiddable_and_filled_in_order():
+    fleet = with_slots(Fleet((robot("r0", 0.0), robot("r1", 5.0)), (task("t0", 1.0),)), 2)
+    assert fleet.n_tasks == 3 and not fleet.capability[:, 1:].any()
+    assert [t.id for t in fleet.tasks[1:]] == [f"{SLOT_PREFIX}0", f"{SLOT_PREFIX}1"]
+    j = fleet.install(task("new", 4.0))
+    assert j == 1 and fleet.task_index["new"] == 1 and f"{SLOT_PREFIX}0" not in fleet.task_index
+    assert fleet.capability[:, 1].all()
+    assert fleet.robot_task_distance[:, 1].tolist() == [4.0, 1.0]
+    assert fleet.task_task_distance[0, 1] == fleet.task_task_distance[1, 0] == 3.0
+    assert fleet.task_task_distance[1, 1] == 0.0
+    assert fleet.value[1] == 50.0 and fleet.duration[1] == 1.0
+    with pytest.raises(UsageError, match="already has this id"):
+        fleet.install(task("new", 2.0))
+    assert fleet.install(task("other", 2.0), np.array([7.0, 8.0]), np.array([1.0, 2.0, 9.0])) == 2
+    assert fleet.robot_task_distance[:, 2].tolist() == [7.0, 8.0]
+    assert fleet.task_task_distance[1, 2] == 2.0 and fleet.task_task_distance[2, 2] == 0.0
+    with pytest.raises(UsageError, match="no free slot"):
+        fleet.install(task("third", 2.0))
+
+
+def test_a_low_battery_clears_the_capability_row_until_charged():
+    fleet = Fleet((robot("r0", 0.0),), (task("t0", 1.0), task("t1", 2.0)))
+    assert not fleet.set_battery(0, BATTERY_FLOOR + 1)
+    assert fleet.set_battery(0, BATTERY_FLOOR - 1) and not fleet.capability[0].any()
+    assert fleet.set_battery(0, 60.0) and fleet.capability[0].all()
+    assert fleet.set_battery(0, 60.0, charging=True) and not fleet.capability[0].any()
+
+
+class Swarm:
+    """RobotNodes over a lossless network: every send is delivered at once."""
+
+    def __init__(self, fleet_of, n: int) -> None:
+        self.fleets = [fleet_of() for _ in range(n)]
+        ids = tuple(r.id for r in self.fleets[0].robots)
+        self.nodes = [
+            RobotNode(
+                self.fleets[i],
+                i,
+                2,
+                0.0,
+                voters=ids,
+                learners=(),
+                rng=np.random.default_rng(i),
+                encode=wire.encode,
+                decode=wire.decode,
+            )
+            for i in range(n)
+        ]
+        self.now, self.events = 0.0, []
+        for node in self.nodes:
+            self.perform(node, node.on_start(0.0))
+
+    def perform(self, node: RobotNode, out) -> None:
+        queue = [(node, out)]
+        while queue:
+            sender, out = queue.pop()
+            self.events.extend({**e, "robot": sender.id} for e in out.events)
+            for to, msg in out.sends:
+                target = self.nodes[sender.fleet.robot_index[to]]
+                queue.append(
+                    (target, target.on_message(wire.decode(wire.encode(msg)), self.now, sender.id))
+                )
+            if out.broadcast is not None:
+                data = wire.encode(out.broadcast)
+                for other in self.nodes:
+                    if other is not sender:
+                        queue.append((other, other.on_message(wire.decode(data), self.now)))
+
+    def run(self, seconds: float) -> None:
+        for _ in range(round(seconds / TICK)):
+            self.now += TICK
+            for node in self.nodes:
+                self.perform(node, node.on_tick(self.now))
+
+    def named(self, event: str) -> list[dict]:
+        return [e for e in self.events if e["event"] == event]
+
+
+def spec(tid: str, x: float) -> TaskSpec:
+    return TaskSpec.from_task(task(tid, x))
+
+
+def three_robots() -> Fleet:
+    robots = (robot("r0", 0.0), robot("r1", 10.0), robot("r2", 20.0))
+    return with_slots(Fleet(robots, ()), 3)
+
+
+def test_submitted_tasks_fill_the_same_slots_everywhere_and_get_done():
+    swarm = Swarm(three_robots, 3)
+    swarm.run(3.0)
+    # Two submissions reach different robots at once; one is also sent twice.
+    for node, s in ((swarm.nodes[0], spec("a", 19.0)), (swarm.nodes[2], spec("b", 1.0))):
+        swarm.perform(node, node.submit(s, swarm.now))
+    swarm.perform(swarm.nodes[1], swarm.nodes[1].submit(spec("a", 19.0), swarm.now))
+    swarm.run(15.0)
+    slots = [(f.task_index["a"], f.task_index["b"]) for f in swarm.fleets]
+    assert len(set(slots)) == 1 and set(slots[0]) == {0, 1}
+    added = swarm.named("task_added")
+    assert sorted((e["robot"], e["task"]) for e in added) == sorted(
+        (r, t) for r in ("r0", "r1", "r2") for t in ("a", "b")
+    )
+    done = {e["task"]: e for e in swarm.named("completion_committed")}
+    assert set(done) == {"a", "b"}
+    claims = {e["task"]: e["robot"] for e in swarm.named("claim_committed")}
+    assert claims == {"a": "r2", "b": "r0"}, "the nearest robot wins each task"
+    assert all(f.free_slot() == 2 for f in swarm.fleets)
+    # A task the swarm already has is not submitted again.
+    again = swarm.nodes[0].submit(spec("a", 19.0), swarm.now)
+    assert not again.sends and "add:a" not in swarm.nodes[0].pending
+
+
+def test_a_robot_below_the_battery_floor_drops_its_bundle_and_bids_again_when_charged():
+    def fleet() -> Fleet:
+        robots = (robot("r0", 0.0), robot("r1", 30.0))
+        return with_slots(Fleet(robots, ()), 2)
+
+    swarm = Swarm(fleet, 2)
+    swarm.run(3.0)
+    r0 = swarm.nodes[0]
+    swarm.perform(r0, r0.battery(BATTERY_FLOOR - 5, swarm.now))
+    assert r0.charging and not r0.cbba.bidder.bundle
+    swarm.perform(r0, r0.submit(spec("near-r0", 1.0), swarm.now))
+    swarm.run(8.0)
+    claims = {e["task"]: e["robot"] for e in swarm.named("claim_committed")}
+    assert claims == {"near-r0": "r1"}, "a charging robot does not bid, however near"
+    swarm.perform(r0, r0.battery(RESUME_PERCENT - 1, swarm.now))
+    assert r0.charging, "charging goes on until RESUME_PERCENT"
+    swarm.perform(r0, r0.battery(RESUME_PERCENT, swarm.now))
+    assert not r0.charging
+    swarm.perform(r0, r0.submit(spec("second", 2.0), swarm.now))
+    swarm.run(8.0)
+    claims = {e["task"]: e["robot"] for e in swarm.named("claim_committed")}
+    assert claims["second"] == "r0"
+    assert [e["event"] for e in swarm.events if e["event"] in ("charging", "charged")] == [
+        "charging",
+        "charged",
+    ]
