@@ -20,9 +20,10 @@ second the agent writes ``DIR/status/r3.json`` for the dashboard.  SIGTERM
 ends the loop cleanly; the final trace line is the applied log, for
 ``swarm check``.
 
-With a floor (``config.json`` ``world``), the agent's ``World`` link sends
-the robot's goal to the floor process and reads back its pose and battery:
-work starts on arrival and takes the task's duration; bids use the floor's
+With a floor (``config.json`` ``world``), the agent's ``swarm.drive.Driver``
+reads the robot's pose and battery from the floor process, plans its route
+and sends velocity commands: work starts on arrival and takes the task's
+duration; bids use the floor's
 roadmap distances (the travel model the robots drive); the battery goes to
 ``RobotNode.battery``, and a charging robot with no work drives to the
 nearest dock.  Without a floor the work is the duration alone.  Tasks
@@ -34,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import signal
 import sys
 import time
@@ -43,25 +43,20 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import zmq
 
 from consensus.errors import PeerError
 from consensus.fleet import Fleet, Task, with_slots
 from consensus.robot import NodeConfig, RobotNode
 from netsim.sim import default_voters
 from swarm import wire
-from swarm.floor import Goal, Halt, Pose
+from swarm.drive import TICK_S, Driver
 from swarm.scenario import Scenario, loads
 from swarm.submit import read_inbox
 from swarm.transport import Transport
 from swarm.wal import WriteAheadLog
 from swarm.world import Roadmap
 
-TICK_S = 0.1
 PEER_WAIT_S = 20.0
-ARRIVE_M = 0.6
-"""A robot this close to its task's position has arrived (the floor's planning margin
-keeps robot centres a little off obstacle-adjacent points)."""
 
 
 class Agent:
@@ -87,7 +82,17 @@ class Agent:
         self.trace = open(run / "trace" / f"{robot_id}.jsonl", "a", encoding="utf-8")  # noqa: SIM115
         self.wal = WriteAheadLog.open(run / "wal" / robot_id)
         self.node = self._node()
-        self.world: World | None = World(self) if self.config.get("world") else None
+        self.world = self._driver() if self.roadmap is not None else None
+
+    def _driver(self) -> Driver:
+        """The link to the floor process, once it has published its endpoints."""
+        assert self.roadmap is not None
+        deadline = self.peer_deadline()
+        names = [self.run / "endpoints" / n for n in ("world-pub", "world-cmd")]
+        while not all(p.exists() for p in names) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        pub, cmd = (p.read_text() for p in names)
+        return Driver(self, (pub, cmd), self.roadmap)
 
     def _endpoint(self) -> str:
         """Where to bind: the config's fixed endpoint (``swarm.standalone``, any host);
@@ -293,75 +298,6 @@ class Clock:
         self.local, self.real, self.rate = self.now(), time.monotonic(), rate
 
 
-class World:
-    """The agent's link to the floor process: its pose in, its goal out (keep-alive)."""
-
-    def __init__(self, agent: Agent) -> None:
-        self.agent, run = agent, agent.run
-        deadline = agent.peer_deadline()
-        names = [run / "endpoints" / n for n in ("world-pub", "world-cmd")]
-        while not all(p.exists() for p in names) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        context = zmq.Context.instance()
-        self.sub, self.push = context.socket(zmq.SUB), context.socket(zmq.PUSH)
-        for sock in (self.sub, self.push):
-            sock.setsockopt(zmq.LINGER, 0)
-        self.sub.setsockopt(zmq.SUBSCRIBE, f"{agent.id}/pose".encode())
-        self.sub.connect(names[0].read_text())
-        self.push.setsockopt(zmq.SNDHWM, 100)
-        self.push.connect(names[1].read_text())
-        self.pose: Any = None
-        self.battery = agent.fleet.robots[agent.index].battery
-        self.driving = False
-        self.docks = list(agent.scenario.world.docks)
-
-    def tick(self, now: float) -> None:
-        """Drive to the task being worked on; with none, to a dock while charging."""
-        node = self.agent.node
-        if self._poses():
-            self.agent.perform(node.battery(self.battery, now))
-        if node.work is not None:
-            task = node.work.task
-            x, y = self.agent.fleet.tasks[self.agent.fleet.task_index[task]].position
-            self._go(x, y, now)
-            if self.pose is not None and math.dist((self.pose.x, self.pose.y), (x, y)) < ARRIVE_M:
-                node.arrived(now)
-        elif node.charging and self.pose is not None and self.docks:
-            self._go(*min(self.docks, key=lambda d: math.dist(d, (self.pose.x, self.pose.y))), now)
-        elif self.driving:
-            self._send(Halt(robot=self.agent.id))
-            self.driving = False
-
-    def _go(self, x: float, y: float, now: float) -> None:
-        self._send(Goal(robot=self.agent.id, x=float(x), y=float(y), heartbeat=now))
-        self.driving = True
-
-    def _poses(self) -> bool:
-        """Take every pose waiting; True if there was one."""
-        fresh = False
-        while True:
-            try:
-                _, frame = self.sub.recv_multipart(zmq.NOBLOCK)
-            except zmq.Again:
-                return fresh
-            try:
-                pose = wire.decode(frame)
-            except PeerError:
-                continue
-            if isinstance(pose, Pose):
-                self.pose, self.battery, fresh = pose, pose.battery, True
-
-    def _send(self, msg: Any) -> None:
-        try:
-            self.push.send(wire.encode(msg), zmq.NOBLOCK)
-        except zmq.Again:
-            self.agent.transport.counts["dropped:world_hwm"] += 1
-
-    def close(self) -> None:
-        self.sub.close(linger=0)
-        self.push.close(linger=0)
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="swarm agent")
     parser.add_argument("--id", required=True)
@@ -379,6 +315,9 @@ def main(argv: list[str] | None = None) -> int:
         agent.loop()
     finally:
         agent.close()
+        # Stopping already: a late SIGTERM must not turn a clean exit into -15 while
+        # the interpreter shuts down (it restores default handlers then).
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
     return 0
 
 

@@ -8,11 +8,13 @@ free loopback ports and publishes them as ``DIR/endpoints/world-pub`` and
 ``world-cmd``.  It steps the floor at the fixed ``world.DT`` against the
 wall clock (catching up by whole steps if it falls behind) and every
 ``POSE_S`` publishes, per robot, topic ``r3/pose`` with a ``Pose`` message
-(position, heading, battery, distance driven, arrived).  Robots send
-``Goal(robot, x, y)`` (the world plans around obstacles on its roadmap and
-avoids other robots with ORCA) or ``Halt(robot)``.  A robot whose commands
-stop (its process paused or dead) is halted after ``WATCHDOG_S``: a stale
-command never keeps a robot driving.  At the end it writes its own trace
+(position, heading, battery, distance driven, arrived).  Robots send topic
+``r3/cmd_vel`` with a ``CmdVel`` (the velocity they want; ``swarm.drive``
+plans and follows the route in the robot's own process); the floor's ORCA
+layer turns it into a collision-free one.  A frame whose topic and robot
+disagree, or junk, is dropped and counted.  A robot whose commands stop (its
+process paused or dead) is halted after ``WATCHDOG_S``: a stale command never
+keeps a robot driving.  At the end it writes its own trace
 line ``world_final`` with each robot's distance driven and battery.
 """
 
@@ -29,38 +31,13 @@ from typing import Any
 import zmq
 
 from consensus.errors import PeerError, UsageError
-from consensus.messages import message
 from swarm import wire
+from swarm.drive import CmdVel, Pose
 from swarm.scenario import loads
 from swarm.world import DT, Floor
 
 POSE_S = 0.1
 WATCHDOG_S = 1.5
-
-
-@message("world.pose")
-class Pose:
-    robot: str
-    x: float
-    y: float
-    heading: float
-    battery: float
-    distance: float
-    arrived: bool
-
-
-@message("world.goal")
-class Goal:
-    robot: str
-    x: float
-    y: float
-    heartbeat: float
-    """Sender's clock; a robot re-sends its goal every tick as a keep-alive."""
-
-
-@message("world.halt")
-class Halt:
-    robot: str
 
 
 class FloorProcess:
@@ -78,7 +55,7 @@ class FloorProcess:
             tmp = run / "endpoints" / f".{name}"
             tmp.write_text(f"tcp://127.0.0.1:{port}")
             tmp.replace(run / "endpoints" / name)
-        self.goals: dict[str, tuple[float, float]] = {}
+        self.driving: set[str] = set()
         self.heard: dict[str, float] = {}
         self.stop, self.dropped = False, 0
 
@@ -99,30 +76,37 @@ class FloorProcess:
     def commands(self) -> None:
         while True:
             try:
-                frame = self.pull.recv(zmq.NOBLOCK)
+                parts = self.pull.recv_multipart(zmq.NOBLOCK)
             except zmq.Again:
                 return
             try:
-                self.command(wire.decode(frame))
+                self.command(parts)
             except (PeerError, UsageError):
-                self.dropped += 1  # junk or an impossible goal: counted, never fatal
+                self.dropped += 1  # junk or an impossible command: counted, never fatal
 
-    def command(self, msg: Any) -> None:
-        if isinstance(msg, Goal) and msg.robot in self.floor.robot_ids:
-            self.heard[msg.robot] = time.monotonic()
-            if self.goals.get(msg.robot) != (msg.x, msg.y):
-                self.floor.go_to(msg.robot, (msg.x, msg.y))
-                self.goals[msg.robot] = (msg.x, msg.y)
-        elif isinstance(msg, Halt) and msg.robot in self.floor.robot_ids:
+    def command(self, parts: list[bytes]) -> None:
+        msg = wire.decode(parts[-1])
+        if (
+            len(parts) != 2
+            or not isinstance(msg, CmdVel)
+            or msg.robot not in self.floor.robot_ids
+            or parts[0] != f"{msg.robot}/cmd_vel".encode()
+        ):
+            raise PeerError(f"not a cmd_vel frame: {parts[0][:40]!r}")
+        self.heard[msg.robot] = time.monotonic()
+        if msg.vx == 0.0 and msg.vy == 0.0:
             self.floor.stop(msg.robot)
-            self.goals.pop(msg.robot, None)
+            self.driving.discard(msg.robot)
+        else:
+            self.floor.command_velocity(msg.robot, (msg.vx, msg.vy))
+            self.driving.add(msg.robot)
 
     def watchdog(self) -> None:
         now = time.monotonic()
-        for robot in list(self.goals):
+        for robot in sorted(self.driving):
             if now - self.heard.get(robot, now) > WATCHDOG_S:
                 self.floor.stop(robot)
-                self.goals.pop(robot)
+                self.driving.discard(robot)
 
     def publish(self) -> None:
         for robot in self.floor.robot_ids:
@@ -171,6 +155,9 @@ def main(argv: list[str] | None = None) -> int:
         world.loop()
     finally:
         world.close()
+        # Stopping already: a late SIGTERM must not turn a clean exit into -15 while
+        # the interpreter shuts down (it restores default handlers then).
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
     return 0
 
 

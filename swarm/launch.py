@@ -110,20 +110,21 @@ class Launch:
         return [{k: v for k, v in t.items() if k != "arrival_s"} for t in due]
 
     def stop(self) -> None:
-        """SIGTERM every child by PID, then SIGKILL stragglers; reap all."""
+        """SIGTERM every child by PID, then SIGKILL stragglers; reap all.  After the
+        run's end, children get ``GRACE_S`` to finish on their own first."""
         self.control.close()
         children = [*self.procs.values(), *([self.floor] if self.floor else [])]
+        if time.time() >= self.epoch + self.duration:
+            _wait_all(children, time.time() + GRACE_S)
         for proc in children:
             if proc.poll() is None:
                 proc.send_signal(signal.SIGCONT)  # a paused child must be able to exit
         for proc in children:
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
-        deadline = time.time() + GRACE_S
+        _wait_all(children, time.time() + GRACE_S)
         for proc in children:
-            try:
-                proc.wait(timeout=max(0.0, deadline - time.time()))
-            except subprocess.TimeoutExpired:
+            if proc.poll() is None:
                 proc.kill()
                 proc.wait()
 
@@ -200,6 +201,15 @@ def launch(
     finally:
         run.stop()
     return run.summary(trace_path)
+
+
+def _wait_all(procs: Sequence[subprocess.Popen[bytes]], deadline: float) -> None:
+    """Reap every process that exits before ``deadline`` (wall clock)."""
+    for proc in procs:
+        try:
+            proc.wait(timeout=max(0.0, deadline - time.time()))
+        except subprocess.TimeoutExpired:
+            continue
 
 
 def _arrival(entry: Any) -> float:
