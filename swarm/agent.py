@@ -64,6 +64,9 @@ class Agent:
         self.run, self.id = run, robot_id
         self.config = json.loads((run / "config.json").read_text())
         self.scenario: Scenario = loads(self.config["scenario"], "config.json")
+        if self.config.get("stream"):
+            duration = float(self.config["duration_s"])
+            self.scenario = self.scenario.streamed(duration)  # the launcher's draw exactly
         self.roadmap = Roadmap(self.scenario.world) if self.config.get("world") else None
         self.fleet = with_slots(self._fleet(), int(self.config.get("submit_slots", 0)))
         self.inbox_seen: set[str] = set()

@@ -105,7 +105,8 @@ def _sim(args: argparse.Namespace) -> int:
     from swarm.simulate import simulate, write_trace
 
     config = SimConfig(ledger=NodeConfig(), check=True) if args.ledger else None
-    result, summary = simulate(load(args.scenario), seed=args.seed, until=args.until, config=config)
+    scenario = load(args.scenario).streamed(args.until)
+    result, summary = simulate(scenario, seed=args.seed, until=args.until, config=config)
     if args.trace:
         write_trace(result, args.trace)
     if args.json:

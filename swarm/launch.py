@@ -56,7 +56,7 @@ class Launch:
         tasks: list[Any] | None = None,
         slots: int | None = None,
     ) -> None:
-        self.scenario, self.duration = scenario, duration_s
+        self.scenario, self.duration = scenario.streamed(duration_s), duration_s
         self.timed_tasks = sorted(tasks or [], key=lambda t: _arrival(t))
         """``--tasks FILE`` entries not yet submitted, by ``arrival_s``."""
         self.slots = max(DEFAULT_SLOTS, len(self.timed_tasks)) if slots is None else slots
@@ -71,6 +71,7 @@ class Launch:
             "duration_s": duration_s,
             "world": world,
             "submit_slots": self.slots,
+            "stream": True,
         }
         self.world = world
         (self.run / "config.json").write_text(json.dumps(config))

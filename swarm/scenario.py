@@ -12,6 +12,16 @@ Mappings (documented in ``consensus.fleet``): a task without ``value`` is
 worth ``PRIORITY_VALUE * priority``; a task with ``deadline`` (finish by, in
 seconds) instead of ``window`` gets ``[arrival_s, deadline - duration]``; a
 task with neither may start any time after ``arrival_s``.
+
+Task stream: with ``task_rate_per_s`` > 0 the listed tasks are also the
+stations and kinds of a Poisson stream over ``[0, duration_s)``: arrivals
+have exponential gaps of mean ``1 / task_rate_per_s``, each arrival copies a
+listed task drawn uniformly (position, skill, value, discount, duration,
+payload, priority; its window moves with the arrival) under the id
+``s000``, ``s001``...  The draw is seeded by the scenario's ``seed``, so the
+launcher and every robot see the same stream.  Runs in time take it
+(``Scenario.streamed``: the live swarm, ``swarm sim``); a one-shot
+allocation (``swarm allocate``) allocates the listed tasks.
 """
 
 from __future__ import annotations
@@ -19,11 +29,12 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import networkx as nx
+import numpy as np
 
 from consensus.errors import UsageError
 from consensus.fleet import PRIORITY_VALUE, Fleet, Robot, Task
@@ -33,6 +44,8 @@ from netsim.links import LinkModel, parse_overrides
 from netsim.topology import TOPOLOGIES, build_graph
 from swarm import schema as s
 
+STREAM_SALT = 0x5EED
+"""Keeps the stream's draws apart from anything else seeded by the scenario seed."""
 TOP_LEVEL = {"scenario", "allocation", "world", "network", "robots", "tasks", "faults"}
 SCENARIO_KEYS = {"name", "seed", "duration_s", "task_rate_per_s"}
 ALLOCATION_KEYS = {"bundle_limit"}
@@ -95,6 +108,17 @@ class Scenario:
     def fleet(self) -> Fleet:
         return Fleet(self.robots, self.tasks)
 
+    def streamed(self, until: float | None = None) -> Scenario:
+        """This scenario with its Poisson task stream over ``[0, until)`` appended
+        (default: ``duration_s``; module doc)."""
+        if self.task_rate_per_s <= 0:
+            return self
+        end = self.duration_s if until is None else until
+        stream = poisson_stream(self.tasks, self.task_rate_per_s, end, self.seed)
+        tasks = (*self.tasks, *stream)
+        _unique(tasks, "tasks")
+        return replace(self, tasks=tasks)
+
     def graph(self) -> nx.Graph:
         index = {r.id: i for i, r in enumerate(self.robots)}
         return build_graph(
@@ -140,11 +164,16 @@ def _parse(raw: Mapping[str, Any], source: str) -> Scenario:
     _unique(robots, "robots")
     tasks = tuple(_task(t, f"tasks[{n}]") for n, t in enumerate(s.tables(raw, "tasks")))
     _unique(tasks, "tasks")
+    seed = s.integer(head, "seed", "scenario", 0, minimum=0)
+    duration = s.number(head, "duration_s", "scenario", 30.0, positive=True)
+    rate = s.number(head, "task_rate_per_s", "scenario", 0.0, minimum=0.0)
+    if rate > 0 and not tasks:
+        raise UsageError("scenario.task_rate_per_s: a stream needs [[tasks]] to draw from")
     return Scenario(
         name=s.string(head, "name", "scenario", "scenario"),
-        seed=s.integer(head, "seed", "scenario", 0, minimum=0),
-        duration_s=s.number(head, "duration_s", "scenario", 30.0, positive=True),
-        task_rate_per_s=s.number(head, "task_rate_per_s", "scenario", 0.0, minimum=0.0),
+        seed=seed,
+        duration_s=duration,
+        task_rate_per_s=rate,
         bundle_limit=s.integer(alloc, "bundle_limit", "allocation", 3, minimum=1),
         robots=robots,
         tasks=tasks,
@@ -192,6 +221,29 @@ def _task(t: Mapping[str, Any], where: str) -> Task:
         priority=priority,
         arrival=arrival,
     )
+
+
+def poisson_stream(
+    kinds: tuple[Task, ...], rate: float, duration: float, seed: int
+) -> tuple[Task, ...]:
+    """Arrivals at ``rate`` per second over ``[0, duration)``, each a copy of a kind."""
+    rng = np.random.default_rng([seed, STREAM_SALT])
+    out: list[Task] = []
+    t = float(rng.exponential(1.0 / rate))
+    while t < duration:
+        kind = kinds[int(rng.integers(len(kinds)))]
+        shift = t - kind.arrival
+        out.append(
+            replace(
+                kind,
+                id=f"s{len(out):03d}",
+                arrival=t,
+                earliest=kind.earliest + shift,
+                latest=kind.latest + shift,
+            )
+        )
+        t += float(rng.exponential(1.0 / rate))
+    return tuple(out)
 
 
 def _window(

@@ -71,6 +71,7 @@ def _prepare(raw: dict[str, Any], path: Path, robot_id: str) -> Path:
         "epoch": s.number(raw, "start_at", "", time.time() + START_IN_S, positive=True),
         "duration_s": s.number(raw, "duration_s", "", scenario.duration_s, positive=True),
         "world": False,
+        "stream": True,
         "bind": endpoints[robot_id],
     }
     (run / "config.json").write_text(json.dumps(config))

@@ -24,8 +24,12 @@ from swarm.scenario import loads
 pytestmark = pytest.mark.slow
 
 
+def default_text() -> str:
+    return resources.files("swarm").joinpath("default.toml").read_text(encoding="utf-8")
+
+
 def default_run(duration: float) -> Launch:
-    text = resources.files("swarm").joinpath("default.toml").read_text(encoding="utf-8")
+    text = default_text()
     scenario = loads(text, "<embedded default>")
     return Launch(scenario, text, duration, scenario.seed)
 
@@ -219,7 +223,8 @@ def test_swarm_run_main_job_json_summary(tmp_path, monkeypatch):
         "trace",
     ):
         assert key in summary
-    assert summary["violations"] == 0 and summary["tasks_total"] == 15
+    listed_and_streamed = len(loads(default_text()).streamed(10.0).tasks)
+    assert summary["violations"] == 0 and summary["tasks_total"] == listed_and_streamed > 15
     assert trace.exists() and traces.check(traces.read(trace)) == []
     check = subprocess.run(
         [sys.executable, "-m", "swarm.cli", "check", str(trace)],

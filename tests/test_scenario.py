@@ -875,3 +875,33 @@ def test_edges_are_kept_by_id_whatever_the_topology(tmp_path: Path) -> None:
     assert scenario.network.edges == (("r1", "r0"),)
     assert scenario.network.range_m == 2.0
     assert edges(scenario.graph()) == {frozenset({0, 1})}
+
+
+def test_the_poisson_stream_copies_listed_kinds_at_exponential_gaps() -> None:
+    shipped = load(REPO / "experiments" / "scenarios" / "warehouse.toml")
+    assert shipped.task_rate_per_s == 0.3 and len(shipped.tasks) == 15, "allocate: listed only"
+    long = dataclasses.replace(shipped, duration_s=4000.0).streamed()
+    stream = long.tasks[15:]
+    assert [t.id for t in stream[:3]] == ["s000", "s001", "s002"]
+    arrivals = [t.arrival for t in stream]
+    assert arrivals == sorted(arrivals) and 0 < arrivals[0] and arrivals[-1] < 4000.0
+    gaps = [b - a for a, b in zip([0.0, *arrivals], arrivals)]
+    assert len(stream) == pytest.approx(0.3 * 4000, rel=0.1)
+    assert sum(gaps) / len(gaps) == pytest.approx(1 / 0.3, rel=0.1)
+    kinds = {t.id: t for t in shipped.tasks}
+    for t in stream[:50]:
+        kind = next(k for k in kinds.values() if k.position == t.position and k.skill == t.skill)
+        assert (t.value, t.duration, t.payload) == (kind.value, kind.duration, kind.payload)
+        assert t.earliest - t.arrival == pytest.approx(kind.earliest - kind.arrival)
+    assert dataclasses.replace(shipped, duration_s=4000.0).streamed() == long, "seeded"
+    other = dataclasses.replace(shipped, duration_s=4000.0, seed=43).streamed()
+    assert [t.arrival for t in other.tasks[15:25]] != arrivals[:10]
+    assert shipped.streamed(0.0).tasks == shipped.tasks
+    still = dataclasses.replace(shipped, task_rate_per_s=0.0)
+    assert still.streamed() is still
+
+
+def test_a_stream_without_tasks_to_copy_is_refused(tmp_path: Path) -> None:
+    text = doc([robot(0)], [], scenario={"task_rate_per_s": "0.5"})
+    with pytest.raises(ScenarioError, match="task_rate_per_s: a stream needs"):
+        load_text(tmp_path, text)
