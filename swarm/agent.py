@@ -38,6 +38,7 @@ import json
 import signal
 import sys
 import time
+from collections import Counter
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -270,6 +271,8 @@ class Agent:
             "battery": self.world.battery if self.world else self.fleet.robots[self.index].battery,
             "counts": dict(self.transport.counts),
             "applied": len(node.applied),
+            "tasks": dict(Counter(node.ledger.task_status(t) for t in node.ledger.tasks())),
+            "claims": [[t, h[0]] for t in node.ledger.tasks() if (h := node.ledger.holder(t))],
         }
         tmp = self.run / "status" / f".{self.id}.json"
         tmp.write_text(json.dumps(status))

@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -88,7 +89,7 @@ class Control:
     def handle(self, request: dict[str, Any]) -> dict[str, Any]:
         command = request.get("cmd")
         if command == "status":
-            return {"ok": True, "robots": self.health(), "run": str(self.run)}
+            return {"ok": True, **fleet_health(self.health()), "run": str(self.run)}
         if command == "partition":
             return self._partition([list(g) for g in request["groups"]])
         if command == "heal":
@@ -186,6 +187,25 @@ class Control:
     def close(self) -> None:
         self.socket.close(linger=0)
         self.log.close()
+
+
+def fleet_health(robots: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """``swarm status``: each robot's health, the leader most live robots follow and
+    the highest term, the ledger's task counts and the *orphaned* tasks -- claimed
+    by a robot that has failed or stopped -- as the most up-to-date live replica
+    (longest applied log) sees them."""
+    live = {r: s for r, s in robots.items() if s["health"] in ("operational", "charging")}
+    leaders = Counter(s.get("leader") for s in live.values() if s.get("leader"))
+    newest = max(live.values(), key=lambda s: s.get("applied", 0), default={})
+    down = {r for r in robots if r not in live}
+    return {
+        "robots": robots,
+        "health": dict(Counter(s["health"] for s in robots.values())),
+        "leader": leaders.most_common(1)[0][0] if leaders else None,
+        "term": max((s.get("term", 0) for s in live.values()), default=None),
+        "tasks": newest.get("tasks", {}),
+        "orphaned": sorted(t for t, holder in newest.get("claims", []) if holder in down),
+    }
 
 
 def request(message: dict[str, Any], run: str | None = None) -> dict[str, Any]:
