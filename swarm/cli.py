@@ -20,6 +20,7 @@ from typing import Any
 from consensus.errors import UsageError
 
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -281,6 +282,9 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
         )
         for problem in summary["problems"]:
             print(f"VIOLATION {problem}")
+    if summary["interrupted"]:
+        print("swarm run: interrupted; every process it started is stopped", file=sys.stderr)
+        return EXIT_INTERRUPTED
     return 0 if summary["violations"] == 0 else 1
 
 

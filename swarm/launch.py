@@ -194,14 +194,19 @@ def launch(
     show: bool,
     tasks: list[Any] | None = None,
 ) -> dict[str, Any]:
-    """Run the swarm live; always stops every process it started."""
+    """Run the swarm live; always stops every process it started.  Ctrl-C ends the
+    run early: the processes are stopped, and the summary (``interrupted``) and
+    checked trace cover what ran."""
     run = Launch(scenario, text, duration_s, scenario.seed, tasks=tasks)
+    interrupted = False
     try:
         run.start()
         run.wait(show)
+    except KeyboardInterrupt:
+        interrupted = True
     finally:
         run.stop()
-    return run.summary(trace_path)
+    return {**run.summary(trace_path), "interrupted": interrupted}
 
 
 def _wait_all(procs: Sequence[subprocess.Popen[bytes]], deadline: float) -> None:

@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
@@ -261,3 +263,42 @@ def test_the_scenarios_fault_schedule_is_played_live(tmp_path):
     assert final["c"]["counts"].get("dropped:partition", 0) > 0
     assert len(final["b"]["entries"]) > 0, "the restarted b replays and follows the log"
     assert summary["tasks_completed"] >= 1
+
+
+def children_of(pid: int) -> list[int]:
+    path = Path(f"/proc/{pid}/task/{pid}/children")
+    return [int(p) for p in path.read_text().split()] if path.exists() else []
+
+
+def test_ctrl_c_on_swarm_run_stops_every_process_it_started(tmp_path):
+    home = tmp_path / "home"
+    env = {**os.environ, "SWARM_HOME": str(home)}
+    trace = tmp_path / "t.jsonl"
+    command = [sys.executable, "-m", "swarm.cli", "run", "--json", "--duration", "60"]
+    launcher = subprocess.Popen(
+        [*command, "--trace", str(trace)], env=env, stdout=subprocess.PIPE, text=True
+    )
+    try:
+
+        def all_up() -> bool:
+            if not (home / "current").exists():
+                return False
+            run = Path((home / "current").read_text())
+            return len(list((run / "status").glob("*.json"))) == 5
+
+        assert until(all_up, 40), "the swarm came up"
+        children = children_of(launcher.pid)
+        assert len(children) == 6, "five robots and the floor"
+        launcher.send_signal(signal.SIGINT)
+        out, _ = launcher.communicate(timeout=30)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    assert launcher.returncode == 130
+    for pid in children:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+    summary = json.loads(out)
+    assert summary["interrupted"] is True and summary["violations"] == 0
+    assert trace.exists()
