@@ -89,6 +89,9 @@ Decode = Callable[[bytes], Any]
 Travel = Callable[[Task], tuple[FloatArray, FloatArray]]
 """A new task's distances: from every robot, and to every catalogue entry."""
 
+IN_FLIGHT_PRUNE = 256
+"""``in_flight`` drops committed entries when it grows past this."""
+
 RESUME_PERCENT = 80.0
 """A charging robot bids again once its battery is back to this."""
 
@@ -177,6 +180,8 @@ class RobotNode:
         """purpose -> (command, last sent, first sent), until its effect is applied."""
         self.latencies: list[tuple[str, float]] = []
         """(purpose kind, local seconds from first submission to applied), own commands."""
+        self.in_flight: dict[bytes, tuple[int, int]] = {}
+        """Leader only: command -> (term, log index) of its uncommitted proposal."""
         self.last_renew = -np.inf
         self.stopped = False
         self._out = _Collector()
@@ -283,10 +288,22 @@ class RobotNode:
             self._out.sends.append((leader, Forward(command=data)))
 
     def _propose_encoded(self, data: bytes, now: float) -> None:
+        """Propose a command -- once per term: a retry of a command this leader
+        already appended and has not committed yet is dropped, so slow commits
+        under load do not fill the log with copies (the retry still matters after
+        a leader change: a new term has a new ``in_flight``)."""
+        term, index = self.in_flight.get(data, (-1, -1))
+        if term == self.raft.term and index > self.raft.commit_index:
+            self.counts["retries_deduplicated"] += 1
+            return
         try:
             ready = self.raft.propose(data)
         except NotLeader:
             return  # the sender retries; it will learn the new leader from heartbeats
+        if len(self.in_flight) > IN_FLIGHT_PRUNE:
+            commit = self.raft.commit_index
+            self.in_flight = {d: ti for d, ti in self.in_flight.items() if ti[1] > commit}
+        self.in_flight[data] = (self.raft.term, self.raft.last_index)
         self._saw_renewal(data, now)
         self._ready(ready, now)
 

@@ -16,8 +16,8 @@ import pytest
 
 from consensus.errors import UsageError
 from consensus.fleet import BATTERY_FLOOR, SLOT_PREFIX, Fleet, Robot, Task, with_slots
-from consensus.ledger_commands import TaskSpec
-from consensus.robot import RESUME_PERCENT, RobotNode
+from consensus.ledger_commands import AddTask, TaskSpec
+from consensus.robot import RESUME_PERCENT, Forward, RobotNode
 from swarm import wire
 
 TICK = 0.1
@@ -89,6 +89,8 @@ class Swarm:
             for i in range(n)
         ]
         self.now, self.events = 0.0, []
+        self.unreachable: set[str] = set()
+        """Robots whose incoming messages are dropped (a cut network)."""
         for node in self.nodes:
             self.perform(node, node.on_start(0.0))
 
@@ -98,6 +100,8 @@ class Swarm:
             sender, out = queue.pop()
             self.events.extend({**e, "robot": sender.id} for e in out.events)
             for to, msg in out.sends:
+                if to in self.unreachable:
+                    continue
                 target = self.nodes[sender.fleet.robot_index[to]]
                 queue.append(
                     (target, target.on_message(wire.decode(wire.encode(msg)), self.now, sender.id))
@@ -105,7 +109,7 @@ class Swarm:
             if out.broadcast is not None:
                 data = wire.encode(out.broadcast)
                 for other in self.nodes:
-                    if other is not sender:
+                    if other is not sender and other.id not in self.unreachable:
                         queue.append((other, other.on_message(wire.decode(data), self.now)))
 
     def run(self, seconds: float) -> None:
@@ -177,3 +181,20 @@ def test_a_robot_below_the_battery_floor_drops_its_bundle_and_bids_again_when_ch
         "charging",
         "charged",
     ]
+
+
+def test_a_leader_appends_a_retried_command_once_per_term():
+    swarm = Swarm(three_robots, 3)
+    swarm.run(3.0)
+    leader = next(n for n in swarm.nodes if n.raft.role == "leader")
+    swarm.unreachable = {n.id for n in swarm.nodes if n is not leader}  # no commit for now
+    forward = Forward(command=wire.encode(AddTask(task=spec("late", 5.0))))
+    before = leader.raft.last_index
+    for _ in range(3):  # the robot that sent it retries while the commit is slow
+        swarm.perform(leader, leader.on_message(forward, swarm.now, "r1"))
+    assert leader.raft.last_index == before + 1
+    assert leader.counts["retries_deduplicated"] == 2
+    swarm.unreachable = set()
+    swarm.run(3.0)
+    assert [e["task"] for e in swarm.named("task_added") if e["robot"] == leader.id] == ["late"]
+    assert leader.counts["add_task_accepted"] == 1 and leader.counts["add_task_rejected"] == 0
