@@ -33,6 +33,11 @@ bundle changed, and all live robots that can reach each other hold one
 winners table.  It is reported in virtual seconds.
 
 Every handler returns an ``Output``: the message to broadcast, if any.
+
+Cost: the handlers take exact fast paths -- the same result as the plain
+algorithm, for less work.  ``consensus.cbba_fast`` describes them all and
+holds Table 1 on differing cells, the message arrays and the memoised bids;
+the skipped rebuilds (``_after_change``, ``_nothing_to_add``) are here.
 """
 
 from __future__ import annotations
@@ -41,11 +46,15 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
-from consensus.cbba import NONE, Bidder, BidState
+from consensus.cbba import NONE, Bidder, BidState, beats
+from consensus.cbba_fast import MemoBidder, consensus, table_arrays
 from consensus.errors import UsageError
 from consensus.fleet import Fleet
 from consensus.messages import BidTable
+
+IntArray = npt.NDArray[np.int64]
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,6 +88,12 @@ class Output:
     events: tuple[dict[str, Any], ...] = ()
 
 
+_NOTHING = Output()
+
+
+Fingerprint = tuple[bytes, bytes, tuple[int, ...]]
+
+
 class AsyncBidder:
     """CBBA for one robot, stepped by messages, task arrivals and clock ticks."""
 
@@ -93,7 +108,7 @@ class AsyncBidder:
         config: AsyncConfig = AsyncConfig(),
         known: np.ndarray | None = None,
     ) -> None:
-        self.bidder = Bidder(fleet, robot, bundle_limit, gain)
+        self.bidder: Bidder = MemoBidder(fleet, robot, bundle_limit, gain)
         self.bidder.known = np.zeros(fleet.n_tasks, dtype=bool) if known is None else known.copy()
         self.config = config
         self.heard_at = np.full(fleet.n_robots, now)
@@ -108,6 +123,8 @@ class AsyncBidder:
         """Tasks out of the auction for good (claimed or done, by the ledger): a peer's
         table naming a winner must not make them known again."""
         self.bidder.state.timestamps[robot] = now
+        self._settled: tuple[Any, ...] | None = None
+        """The inputs of release_outbid + build_bundle when they last ran (a fixed point)."""
 
     @property
     def robot(self) -> int:
@@ -126,53 +143,62 @@ class AsyncBidder:
         """A task arrived (from the task source)."""
         if self.bidder.known[task]:
             self.changed = False
-            return Output()
+            return _NOTHING
         self.bidder.known[task] = True
         return self._after_change(now, self._fingerprint())
 
     def on_message(self, msg: BidTable, now: float, sender: str = "") -> Output:
         """Consensus with one neighbour's table; stale or foreign tables are dropped."""
-        fleet = self.bidder.fleet
+        fleet, state = self.bidder.fleet, self.bidder.state
         self.changed = False
         if len(msg.winners) != fleet.n_tasks or len(msg.timestamps) != fleet.n_robots:
-            return Output()
+            return _NOTHING
         k = msg.sender
-        if k == self.robot or msg.timestamps[k] < self.state.timestamps[k]:
-            return Output()
-        stamps = self.state.timestamps.copy()
-        if self._same_tables(msg):
+        if k == self.robot or msg.timestamps[k] < state.timestamps[k]:
+            return _NOTHING
+        table = table_arrays(msg)
+        advanced = table.timestamps > state.timestamps
+        bids, winners = state.winning_bids.tobytes(), state.winners.tobytes()
+        before = (bids, winners, tuple(self.bidder.bundle))
+        acted: bool | None = None
+        if not table.exact:  # compare what was sent, as sent
+            same = msg.winners == tuple(state.winners.tolist()) and msg.winning_bids == tuple(
+                state.winning_bids.tolist()
+            )
+            if not same:
+                acted = consensus(self.robot, state, msg, table)
+        elif table.winners_bytes != winners or table.bids_bytes != bids:
+            acted = consensus(self.robot, state, msg, table, unless_equal=True)
+        if acted is None:
             # Same winners and bids: every Table 1 cell leaves; only news ages.
-            np.maximum(self.state.timestamps, msg.timestamps, out=self.state.timestamps)
-            self._heard(stamps, now)
-            return Output()
-        before = self._fingerprint()
-        self.bidder.known |= (np.asarray(msg.winners) != NONE) & ~self.closed
-        self.bidder.receive(msg)
-        self._heard(stamps, now)
-        return self._after_change(now, before)
+            np.maximum(state.timestamps, table.timestamps, out=state.timestamps)
+            self._heard(advanced, now)
+            return _NOTHING
+        # Table 1 does not read the known tasks, so this may follow it.  Bidder.receive
+        # would release_outbid next; _after_change does, and nothing in between reads
+        # the bundle (release_outbid twice is release_outbid once).
+        self.bidder.known |= table.named & ~self.closed
+        self._heard(advanced, now)
+        return self._after_change(now, before, rebuild=acted)
 
-    def _same_tables(self, msg: BidTable) -> bool:
-        return msg.winners == tuple(self.state.winners.tolist()) and msg.winning_bids == tuple(
-            self.state.winning_bids.tolist()
-        )
-
-    def _heard(self, stamps_before: np.ndarray, now: float) -> None:
-        advanced = self.state.timestamps > stamps_before
+    def _heard(self, advanced: npt.NDArray[np.bool_], now: float) -> None:
         self.heard_at[advanced] = now
         self.suspected[advanced] = False
 
     def on_tick(self, now: float) -> Output:
         """Failure detection and periodic rebroadcast."""
         before = self._fingerprint()
-        silent = (now - self.heard_at > self.config.failure_timeout_s) & ~self.suspected
-        silent[self.robot] = False
-        for m in np.flatnonzero(silent):
-            self._suspect(int(m))
+        silent = now - self.heard_at > self.config.failure_timeout_s
+        if np.count_nonzero(silent):
+            silent &= ~self.suspected
+            silent[self.robot] = False
+            for m in silent.nonzero()[0].tolist():
+                self._suspect(m)
         changed = self._after_change(now, before)
         if changed.broadcast is not None:
             return changed
         due = self.config.holdoff_s if self.pending else self.config.rebroadcast_s
-        return self._broadcast(now) if now - self.last_broadcast >= due else Output()
+        return self._broadcast(now) if now - self.last_broadcast >= due else _NOTHING
 
     def _suspect(self, robot: int) -> None:
         """Forget every claim of a robot we have not heard of for too long."""
@@ -181,25 +207,88 @@ class AsyncBidder:
         self.state.winning_bids[lost] = 0.0
         self.state.winners[lost] = NONE
 
-    def _after_change(self, now: float, before: tuple[bytes, bytes, tuple[int, ...]]) -> Output:
-        self.bidder.release_outbid()
-        self.bidder.build_bundle()
-        self.changed = self._fingerprint() != before
+    def _after_change(self, now: float, before: Fingerprint, rebuild: bool = False) -> Output:
+        """Release + rebuild (skipped when their inputs are those they last settled;
+        ``rebuild``: the caller changed the tables, do not bother checking)."""
+        inputs = None if rebuild else self._inputs()
+        if inputs is None or inputs != self._settled:
+            if self.bidder.release_outbid():
+                inputs = None  # the bundle and path moved
+            settled = self._nothing_to_add(inputs or self._inputs())
+            if settled is None:
+                self.bidder.build_bundle()
+                settled = self._inputs()
+            inputs = self._settled = settled
+        self.changed = inputs[:3] != before
         if not self.changed:
-            return Output()
+            return _NOTHING
         if now - self.last_broadcast >= self.config.holdoff_s:
             return self._broadcast(now)
         self.pending = True
-        return Output()
+        return _NOTHING
+
+    def _nothing_to_add(self, inputs: tuple[Any, ...]) -> tuple[Any, ...] | None:
+        """``inputs`` (the current ``_inputs()``) if ``build_bundle`` would add nothing,
+        else None.  It adds nothing when the bundle is full, or when only winners and
+        bids changed since it last settled and none of the changed tasks is one this
+        robot could now win: it found no task last time, and every other task's bid,
+        winner and known flag is what it was then."""
+        bidder, settled = self.bidder, self._settled
+        if len(bidder.bundle) >= bidder.bundle_limit:
+            return inputs
+        if settled is None or not isinstance(bidder, MemoBidder):
+            return None
+        if inputs[2:] != settled[2:]:  # bundle, known, path or fleet moved
+            return None
+        state = self.state
+        changed = (
+            (state.winners != np.frombuffer(settled[1], dtype=np.int64))
+            | (state.winning_bids.view(np.int64) != np.frombuffer(settled[0], dtype=np.int64))
+        ).nonzero()[0]
+        if not changed.size:
+            return inputs
+        bids = bidder.bids().bids[changed]
+        me = np.full(changed.size, bidder.robot, dtype=np.int64)
+        rivals = state.winning_bids[changed], state.winners[changed]
+        can_win = bidder.known[changed] & (bids > 0) & beats(bids, me, *rivals)
+        return None if np.count_nonzero(can_win) else inputs  # as Bidder._best_task decides
 
     def _broadcast(self, now: float) -> Output:
         self.last_broadcast, self.pending = now, False
         self.heard_at[self.robot] = now
         return Output(self.bidder.message(now))
 
-    def _fingerprint(self) -> tuple[bytes, bytes, tuple[int, ...]]:
+    def _fingerprint(self) -> Fingerprint:
         return (
             self.state.winning_bids.tobytes(),
             self.state.winners.tobytes(),
             tuple(self.bidder.bundle),
         )
+
+    def _inputs(self) -> tuple[Any, ...]:
+        """Everything release_outbid + build_bundle read (fleet by identity)."""
+        bidder = self.bidder
+        fleet = bidder.fleet
+        return (
+            *self._fingerprint(),
+            bidder.known.tobytes(),
+            tuple(bidder.path),
+            tuple(bidder.bundle_bids),
+            _Same(fleet.tasks),
+            _Same(fleet.robots),
+        )
+
+
+class _Same:
+    """Compares by identity: a fleet's arrays change only with its tuples."""
+
+    __slots__ = ("obj",)
+
+    def __init__(self, obj: object) -> None:
+        self.obj = obj
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _Same) and other.obj is self.obj
+
+    def __hash__(self) -> int:
+        return id(self.obj)

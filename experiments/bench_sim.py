@@ -17,8 +17,10 @@ simulator's rule: live robots agree and nothing changed for the last
 dropped / in flight at the horizon, ``wall_s`` (the whole run to the
 horizon), ``converge_wall_s`` (wall clock when the event of the last change
 had been handled, read by the simulator's observer hook; conservative to
-within the events of one virtual instant) and ``deliveries_per_s``
-(delivered / ``wall_s``).
+within the events of one virtual instant), ``deliveries_per_s``
+(delivered / ``wall_s``) and, because the machine may be shared,
+``cpu_s`` (this process's CPU time for the same run) and
+``deliveries_per_cpu_s``.
 
 Baseline (second table), measured in the same run on the same fleet and
 graph: the synchronous driver ``netsim.synchronous.run_synchronous`` -- its
@@ -117,8 +119,9 @@ class ConvergenceClock:
             self.wall = time.perf_counter() - self.began
 
 
-def simulate(fleet: Fleet, graph: nx.Graph, setup: SimSetup) -> tuple[SimResult, float]:
-    """One simulator run; its result and the wall time to its last change."""
+def simulate(fleet: Fleet, graph: nx.Graph, setup: SimSetup) -> tuple[SimResult, float, float]:
+    """One simulator run; its result, the wall time to its last change and its CPU time."""
+    cpu = time.process_time()
     clock = ConvergenceClock()
     sim = Simulator(
         fleet,
@@ -131,7 +134,8 @@ def simulate(fleet: Fleet, graph: nx.Graph, setup: SimSetup) -> tuple[SimResult,
         config=SimConfig(until=setup.until),
         observer=clock,
     )
-    return sim.run(), clock.wall
+    result = sim.run()
+    return result, clock.wall, time.process_time() - cpu
 
 
 def sim_row(n_robots: int, n_tasks: int, setup: SimSetup, repeat: int) -> dict[str, Any]:
@@ -140,7 +144,7 @@ def sim_row(n_robots: int, n_tasks: int, setup: SimSetup, repeat: int) -> dict[s
     graph = build_graph("range", positions(fleet), range_m=range_m)
     assert nx.is_connected(graph), f"range {range_m} m leaves {n_robots}x{n_tasks} disconnected"
     sync_wall, sync = timed_synchronous(fleet, graph, setup.bundle_limit, repeat)
-    wall, (result, converge_wall) = best_of(repeat, lambda: simulate(fleet, graph, setup))
+    wall, (result, converge_wall, cpu) = best_of(repeat, lambda: simulate(fleet, graph, setup))
     traffic, converged = result.traffic, result.converged
     sim_score, sync_score = result.allocation.score, sync.allocation.score
     return {
@@ -158,6 +162,8 @@ def sim_row(n_robots: int, n_tasks: int, setup: SimSetup, repeat: int) -> dict[s
         "wall_s": wall,
         "converge_wall_s": converge_wall if converged else None,
         "deliveries_per_s": traffic.delivered / wall if wall > 0 else float("nan"),
+        "cpu_s": cpu,
+        "deliveries_per_cpu_s": traffic.delivered / cpu if cpu > 0 else float("nan"),
         "sync_wall_s": sync_wall,
         "sync_rounds": sync.rounds,
         "sync_converged": sync.converged,
@@ -172,7 +178,7 @@ def sim_row(n_robots: int, n_tasks: int, setup: SimSetup, repeat: int) -> dict[s
 
 SIM_COLUMNS = (
     "case range_m degree until_s converged converged_at_s events sent delivered dropped "
-    "in_flight wall_s converge_wall_s deliveries_per_s".split()
+    "in_flight wall_s converge_wall_s deliveries_per_s cpu_s deliveries_per_cpu_s".split()
 )
 BASELINE_COLUMNS = (
     "case sync_wall_s sync_rounds sync_converged wall_vs_sync converge_vs_sync conflicts "
@@ -185,7 +191,7 @@ def report(setup: SimSetup, sizes: Sequence[tuple[int, int]], repeat: int) -> No
     print_rows(
         [{key: row[key] for key in SIM_COLUMNS} for row in rows],
         f"Asynchronous CBBA in netsim, range graph ({setup.describe()}, best of {repeat})",
-        width=180,
+        width=200,
     )
     print_rows(
         [{key: row[key] for key in BASELINE_COLUMNS} for row in rows],

@@ -7,8 +7,9 @@ from the scenario's ``[network]`` table, overridden per link by
 ``[[network.links]]``).  A ``Link`` is a model plus that link's mutable state
 (the Gilbert-Elliott chain state, the time the link is busy until) and its own
 random generator.  A ``Network`` holds the ``Link`` of every directed pair of
-robots.  ``Link.transmit(frame, now)`` decides a frame's fate in this order,
-taking its random draws in this order too:
+robots.  ``Link.transmit(frame, now)`` (``Link.send`` for the simulator: the
+same fates as plain tuples) decides a frame's fate in this order, taking its
+random draws in this order too:
 
 1. Serialisation.  With ``bandwidth_kbps`` the frame waits until the link is
    free (FIFO), then takes ``len(frame) * 8 / (bandwidth_kbps * 1000)`` s; it
@@ -29,6 +30,19 @@ taking its random draws in this order too:
    with probability ``reorder`` (so later frames overtake it), and has 1..3
    distinct bits flipped with probability ``corrupt`` (an empty frame cannot
    be corrupted).
+
+Random draws, and what they cost: every yes/no decision (chain step, loss,
+extra loss, duplicate, reorder, corrupt) compares one ``rng.random()`` with
+its probability, drawn even when the probability is 0.  One numpy call per
+decision costs more than the decision, so a link whose delays need nothing
+but uniforms (constant or uniform latency, uniform jitter) takes its
+``rng.random()`` values ``UNIFORM_BLOCK`` at a time -- ``rng.random(n)`` is
+exactly the next ``n`` scalar draws -- and computes ``rng.uniform(a, b)`` as
+numpy does, ``a + (b - a) * u``.  Before any other draw (a normal delay, the
+bit positions of a corruption) it puts the generator back where the scalar
+calls would have left it (the state saved before the block, then as many
+draws as were used).  The stream is draw for draw the one of plain scalar
+calls: same seed, same fates as without the blocks.
 
 Units: configuration in milliseconds and kbit/s; ``now`` and ``Delivery.at``
 in virtual seconds.  Keys (all optional; see ``LINK_KEYS``)::
@@ -85,6 +99,12 @@ LINK_KEYS: frozenset[str] = frozenset(
 BURST_KEYS: tuple[str, ...] = ("p_good_bad", "p_bad_good", "loss_bad", "loss_good")
 
 DROP_REASONS: tuple[str, ...] = ("loss", "burst", "loss_burst")
+
+UNIFORM_BLOCK = 256
+"""Uniform draws a link takes from its generator at once (see "Random draws")."""
+
+Fate = tuple[float, bytes, bool, bool]
+"""One copy as ``Link.send`` returns it: (arrival time, frame, duplicate, corrupted)."""
 
 
 def expect_number(value: Any, where: str, low: float = -math.inf, *, above: bool = False) -> float:
@@ -316,6 +336,11 @@ class Link:
         self._rng = rng
         self._bad = False
         self._busy_until = -math.inf
+        self._uniforms: list[float] = []
+        self._next_uniform = 0
+        self._block_start: Mapping[str, Any] | None = None
+        """The generator's state before the current block of uniforms (None: no block)."""
+        self._blocks = _uniform_only(model)
 
     @property
     def model(self) -> LinkModel:
@@ -326,6 +351,9 @@ class Link:
         """Swap the model live; the queue is kept, the chain restarts good if burst is gone."""
         self._model = model
         self._bad = self._bad and model.burst is not None
+        self._blocks = _uniform_only(model)
+        if not self._blocks:
+            self._generator()
 
     @property
     def in_bad_state(self) -> bool:
@@ -341,15 +369,41 @@ class Link:
         self, frame: bytes, now: float, *, extra_loss: float = 0.0
     ) -> tuple[tuple[Delivery, ...], str | None]:
         """The copies of ``frame`` sent at ``now`` (0, 1 or 2), and the drop reason if lost."""
-        departed = self._serialise(len(frame), now)
+        copies, reason = self.send(frame, now, extra_loss)
+        return tuple(Delivery(*copy) for copy in copies), reason
+
+    def send(
+        self, frame: bytes, now: float, extra_loss: float = 0.0
+    ) -> tuple[list[Fate], str | None]:
+        """``transmit`` without the ``Delivery`` objects (the simulator's hot path)."""
+        departed = now if self._model.bandwidth_kbps is None else self._serialise(len(frame), now)
         reason = self._loss_reason(extra_loss)
         if reason is not None:
-            return (), reason
-        duplicated = self._rng.random() < self._model.duplicate
+            return [], reason
+        duplicated = self._uniform() < self._model.duplicate
         copies = [self._copy(frame, departed, duplicate=False)]
         if duplicated:
             copies.append(self._copy(frame, departed, duplicate=True))
-        return tuple(copies), None
+        return copies, None
+
+    def _uniform(self) -> float:
+        """The stream's next ``rng.random()``, from the current block if blocks are on."""
+        if not self._blocks:
+            return float(self._rng.random())
+        index = self._next_uniform
+        if index >= len(self._uniforms):
+            self._block_start = self._rng.bit_generator.state
+            self._uniforms, index = self._rng.random(UNIFORM_BLOCK).tolist(), 0
+        self._next_uniform = index + 1
+        return self._uniforms[index]
+
+    def _generator(self) -> numpy.random.Generator:
+        """The generator, placed just after the last uniform used (block discarded)."""
+        if self._block_start is not None:
+            self._rng.bit_generator.state = self._block_start
+            self._rng.random(self._next_uniform)  # the draws the block served
+            self._block_start, self._uniforms, self._next_uniform = None, [], 0
+        return self._rng
 
     def _serialise(self, size: int, now: float) -> float:
         """Departure time of a ``size``-byte frame offered at ``now`` (FIFO queue)."""
@@ -360,31 +414,45 @@ class Link:
         return self._busy_until
 
     def _loss_reason(self, extra_loss: float) -> str | None:
-        model, rng = self._model, self._rng
+        model, uniform = self._model, self._uniform
         probability, reason = model.loss, "loss"
         if model.burst is not None:
             leave = model.burst.p_bad_good if self._bad else model.burst.p_good_bad
-            self._bad = self._bad != (rng.random() < leave)
+            self._bad = self._bad != (uniform() < leave)
             if self._bad:
                 probability, reason = model.burst.loss_bad, "burst"
             elif model.burst.loss_good is not None:
                 probability = model.burst.loss_good
-        if rng.random() < probability:
+        if uniform() < probability:
             return reason
-        if extra_loss > 0.0 and rng.random() < extra_loss:
+        if extra_loss > 0.0 and uniform() < extra_loss:
             return "loss_burst"
         return None
 
-    def _copy(self, frame: bytes, departed: float, *, duplicate: bool) -> Delivery:
-        model, rng = self._model, self._rng
-        delay_ms = model.latency.sample_ms(rng)
+    def _copy(self, frame: bytes, departed: float, *, duplicate: bool) -> Fate:
+        model, uniform = self._model, self._uniform
+        delay_ms = self._delay_ms(model.latency)
         if model.jitter_ms > 0.0:
-            delay_ms = max(0.0, delay_ms + float(rng.uniform(-model.jitter_ms, model.jitter_ms)))
-        if rng.random() < model.reorder:
+            low, high = -model.jitter_ms, model.jitter_ms
+            delay_ms = max(0.0, delay_ms + (low + (high - low) * uniform()))  # rng.uniform
+        if uniform() < model.reorder:
             delay_ms += model.reorder_extra_ms
-        corrupted = rng.random() < model.corrupt and len(frame) > 0
-        payload = flip_bits(frame, rng) if corrupted else frame
-        return Delivery(departed + delay_ms / 1000.0, payload, duplicate, corrupted)
+        corrupted = uniform() < model.corrupt and len(frame) > 0
+        payload = flip_bits(frame, self._generator()) if corrupted else frame
+        return (departed + delay_ms / 1000.0, payload, duplicate, corrupted)
+
+    def _delay_ms(self, latency: Delay) -> float:
+        if latency.dist == "constant":
+            return latency.parameters[0]
+        if latency.dist == "uniform":
+            low, high = latency.parameters
+            return low + (high - low) * self._uniform()  # exactly rng.uniform(low, high)
+        return latency.sample_ms(self._generator())
+
+
+def _uniform_only(model: LinkModel) -> bool:
+    """Does a frame on this link need only uniform draws (blocks pay off)?"""
+    return model.latency.dist in ("constant", "uniform")
 
 
 def _link_key(src: str, dst: str) -> tuple[int, ...]:

@@ -28,6 +28,15 @@ reason: partition, loss, burst, loss_burst, down, malformed) or ``delivered``;
 the codec's checksum and counted as dropped "malformed").  The trace is a
 list of JSON-able events (DESIGN §5) and ``trace_digest`` a SHA-256 over their
 canonical JSON lines: same inputs and seed, same digest.
+
+Cost: the loop dispatches through a dict of bound handlers; every frame is
+encoded once per send and decoded once per distinct byte string (a broadcast
+reaches all neighbours as one frame; a corrupted copy is decoded afresh, and
+rejected); each sender keeps its ``Link`` objects (the network's own, so
+model swaps reach them); and the partition/loss-burst checks are skipped
+while the fault state has no partition, flap or loss burst at all
+(``_links_quiet``, recomputed after every fault), since then no link can be
+cut or lossier.  None of this changes an event, a draw or its order.
 """
 
 from __future__ import annotations
@@ -131,7 +140,7 @@ class Simulator:
         client); it must answer on_start/on_task/on_tick/on_message with an Output."""
         self.fleet, self.graph, self.limit = fleet, graph, bundle_limit
         self.encode, self.decode, self.config, self.observer = encode, decode, config, observer
-        ids = [r.id for r in fleet.robots]
+        ids = self.ids = [r.id for r in fleet.robots]
         net_seed, phase_seed, raft_seed = np.random.SeedSequence(seed).spawn(3)
         self.raft_rngs = [np.random.default_rng(s) for s in raft_seed.spawn(fleet.n_robots)]
         self.voters = default_voters(ids)
@@ -152,6 +161,11 @@ class Simulator:
         self.seq, self.now, self.last_change = 0, 0.0, 0.0
         self.handled = 0
         self._decode_cache: dict[bytes, Any] = {}
+        self._links: list[dict[int, Any]] = [{} for _ in ids]
+        """Per sender: receiver -> its ``netsim.links.Link`` (the network's own object)."""
+        self._links_quiet = True
+        """No partition, flap or loss burst in the fault state: no link is cut or lossier."""
+        self._every_message = config.ledger is not None or core_factory is not None
 
     # -- the event loop ---------------------------------------------------------
     def run(self) -> SimResult:
@@ -161,15 +175,24 @@ class Simulator:
             self._push(0.0, "start", r)
         for fault in self.schedule.faults:
             self._push(fault.at, "fault", fault)
-        while self.heap and self.heap[0][0] <= self.config.until:
-            self.now, _, kind, data = heapq.heappop(self.heap)
-            traced = len(self.trace)
-            getattr(self, f"_on_{kind}")(data)
+        handlers: dict[str, Callable[[Any], None]] = {
+            "deliver": self._on_deliver,
+            "tick": self._on_tick,
+            "task": self._on_task,
+            "start": self._on_start,
+            "fault": self._on_fault,
+        }
+        heap, pop, until, trace = self.heap, heapq.heappop, self.config.until, self.trace
+        check, observer = self.config.check, self.observer
+        while heap and heap[0][0] <= until:
+            self.now, _, kind, data = pop(heap)
+            traced = len(trace)
+            handlers[kind](data)
             self.handled += 1
-            if self.config.check:
+            if check:
                 self._check(traced, _robot_of(kind, data))
-            if self.observer is not None:
-                self.observer(self)
+            if observer is not None:
+                observer(self)
         self.now = self.config.until
         self.traffic.in_flight = sum(1 for e in self.heap if e[2] == "deliver") + sum(
             len(waiting) for waiting in self.paused if waiting
@@ -254,17 +277,18 @@ class Simulator:
         self._receive(dst, src, frame)
 
     def _receive(self, dst: int, src: int, frame: bytes) -> None:
-        try:
-            msg = self._decoded(frame)
-        except PeerError:
-            self._drop(src, dst, "malformed")
-            return
+        msg = self._decode_cache.get(frame)
+        if msg is None:
+            try:
+                msg = self._decoded(frame)
+            except PeerError:
+                self._drop(src, dst, "malformed")
+                return
         core = self.robots[dst]
         assert core is not None
         self.traffic.delivered += 1
-        if isinstance(msg, BidTable) or self.config.ledger is not None or self.core_factory:
-            sender = self.fleet.robots[src].id
-            self._perform(dst, core.on_message(msg, self.local(dst), sender))
+        if self._every_message or isinstance(msg, BidTable):
+            self._perform(dst, core.on_message(msg, self.local(dst), self.ids[src]))
 
     def _decoded(self, frame: bytes) -> Any:
         """``decode(frame)``, once per distinct frame: a broadcast reaches every
@@ -279,6 +303,8 @@ class Simulator:
 
     def _on_fault(self, fault: Fault) -> None:
         self.faults.apply(fault)
+        cuts = self.faults.at(self.now)
+        self._links_quiet = not (cuts.partition_cuts or cuts.flaps or cuts.loss_bursts)
         name = fault.kind
         ids = {"robot": self.fleet.robot_index.get(fault.robot or "", -1)}
         robot = ids["robot"]
@@ -318,42 +344,55 @@ class Simulator:
         core = self.robots[robot]
         if changed or (core is not None and core.changed):
             self.last_change = self.now
-        src = self.fleet.robots[robot].id
+        src = self.ids[robot]
         storage = self.storage[robot]
         if storage.send_before_sync:
             storage.sync()  # planted bug: the last Ready's sends went out before this fsync
-        for ready in out.persist:  # durable before anything is sent (Ready contract)
-            storage.save(ready.hard_state, ready.entries, ready.snapshot)
-        if out.persist and not storage.send_before_sync:
-            storage.sync()
+        if out.persist:
+            for ready in out.persist:  # durable before anything is sent (Ready contract)
+                storage.save(ready.hard_state, ready.entries, ready.snapshot)
+            if not storage.send_before_sync:
+                storage.sync()
         for event in out.events:
             self._record(src, event.pop("event"), **event)
-        cuts = self.faults.at(self.now) if out.sends or out.broadcast else None
+        if not out.sends and out.broadcast is None:
+            return
+        cuts = None if self._links_quiet else self.faults.at(self.now)
         for to, msg in out.sends:
             dst = self.fleet.robot_index[to]
-            self._transmit(robot, dst, src, self.encode(msg), cuts)
+            self._transmit(robot, dst, self.encode(msg), cuts)
         if out.broadcast is None:
             return
         frame = self.encode(out.broadcast)
         for dst in self.neighbours[robot]:
-            self._transmit(robot, dst, src, frame, cuts)
+            self._transmit(robot, dst, frame, cuts)
 
-    def _transmit(self, robot: int, dst: int, src: str, frame: bytes, cuts: Any) -> None:
-        dst_id = self.fleet.robots[dst].id
-        self.traffic.sent += 1
-        self.traffic.bytes += len(frame)
-        if cuts.blocked(src, dst_id):
-            self._drop(robot, dst, "partition")
-            return
-        copies, reason = self.network.link(src, dst_id).transmit(
-            frame, self.now, extra_loss=cuts.extra_loss(src, dst_id)
-        )
+    def _transmit(self, robot: int, dst: int, frame: bytes, cuts: Any) -> None:
+        """Offer ``frame`` to the link ``robot -> dst``; ``cuts`` None: no fault touches
+        any link now (no partition, flap or loss burst), so none is checked."""
+        traffic = self.traffic
+        traffic.sent += 1
+        traffic.bytes += len(frame)
+        extra_loss = 0.0
+        if cuts is not None:
+            src, dst_id = self.ids[robot], self.ids[dst]
+            if cuts.blocked(src, dst_id):
+                self._drop(robot, dst, "partition")
+                return
+            extra_loss = cuts.extra_loss(src, dst_id)
+        link = self._links[robot].get(dst)
+        if link is None:
+            link = self._links[robot][dst] = self.network.link(self.ids[robot], self.ids[dst])
+        copies, reason = link.send(frame, self.now, extra_loss)
         if reason is not None:
             self._drop(robot, dst, reason)
-        for copy in copies:
-            self.traffic.duplicated += copy.duplicate
-            self.traffic.corrupted += copy.corrupted
-            self._push(copy.at, "deliver", (dst, robot, copy.frame, self.now))
+            return
+        heap, now = self.heap, self.now
+        for at, payload, duplicate, corrupted in copies:
+            traffic.duplicated += duplicate
+            traffic.corrupted += corrupted
+            heapq.heappush(heap, (at, self.seq, "deliver", (dst, robot, payload, now)))
+            self.seq += 1
 
     def _drop(self, src: int, dst: int, reason: str) -> None:
         self.traffic.dropped[reason] += 1

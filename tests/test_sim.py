@@ -27,6 +27,10 @@ from hypothesis import strategies as st
 from scipy import stats
 
 from consensus.allocation import Allocation
+from consensus.async_cbba import AsyncBidder, Output
+from consensus.cbba import NONE, Bidder, BidState, apply_actions, resolve
+from consensus.cbba_fast import consensus, table1_action, table_arrays
+from consensus.messages import BidTable
 from experiments.baselines import optimal
 from netsim.faults import FaultSchedule, random_schedule
 from netsim.links import LinkModel
@@ -263,3 +267,329 @@ def test_pause_and_crash_account_for_every_message(kind):
     _, _, result = run(9, 3, 6, "line", 2, link, faults, 25.0)
     assert accounted(result.traffic)
     assert result.converged and set(result.live) == set(robots)
+
+
+# -- the fast paths of the simulator's core give exactly the plain algorithm ---------
+class PlainBidder(AsyncBidder):
+    """Asynchronous CBBA as first written, without the fast paths of
+    ``consensus.async_cbba`` (sparse Table 1, per-message arrays, the memo of
+    ``release_outbid`` + ``build_bundle``, memoised bids): ``Bidder.receive`` on
+    every fresh table, a full rebuild after every handler."""
+
+    def __init__(self, fleet, robot, bundle_limit, now, **kwargs):
+        super().__init__(fleet, robot, bundle_limit, now, **kwargs)
+        known = self.bidder.known
+        self.bidder = Bidder(fleet, robot, bundle_limit, kwargs.get("gain", "standard"))
+        self.bidder.known = known
+        self.bidder.state.timestamps[robot] = now
+
+    def on_message(self, msg, now, sender=""):
+        fleet = self.bidder.fleet
+        self.changed = False
+        if len(msg.winners) != fleet.n_tasks or len(msg.timestamps) != fleet.n_robots:
+            return Output()
+        k = msg.sender
+        if k == self.robot or msg.timestamps[k] < self.state.timestamps[k]:
+            return Output()
+        stamps = self.state.timestamps.copy()
+        same = msg.winners == tuple(self.state.winners.tolist()) and msg.winning_bids == tuple(
+            self.state.winning_bids.tolist()
+        )
+        if same:
+            np.maximum(self.state.timestamps, msg.timestamps, out=self.state.timestamps)
+            self._heard(self.state.timestamps > stamps, now)
+            return Output()
+        before = self._fingerprint()
+        self.bidder.known |= (np.asarray(msg.winners) != NONE) & ~self.closed
+        self.bidder.receive(msg)
+        self._heard(self.state.timestamps > stamps, now)
+        return self._after_change(now, before)
+
+    def on_tick(self, now):
+        before = self._fingerprint()
+        silent = (now - self.heard_at > self.config.failure_timeout_s) & ~self.suspected
+        silent[self.robot] = False
+        for m in np.flatnonzero(silent):
+            self._suspect(int(m))
+        changed = self._after_change(now, before)
+        if changed.broadcast is not None:
+            return changed
+        due = self.config.holdoff_s if self.pending else self.config.rebroadcast_s
+        return self._broadcast(now) if now - self.last_broadcast >= due else Output()
+
+    def _after_change(self, now, before):
+        self.bidder.release_outbid()
+        self.bidder.build_bundle()
+        self.changed = self._fingerprint() != before
+        if not self.changed:
+            return Output()
+        if now - self.last_broadcast >= self.config.holdoff_s:
+            return self._broadcast(now)
+        self.pending = True
+        return Output()
+
+
+def plain_cores(limit, gain="standard"):
+    def make(sim, robot):
+        return PlainBidder(
+            sim.fleet,
+            robot,
+            limit,
+            sim.local(robot),
+            gain=gain,
+            config=sim.config.cbba,
+            known=sim.arrived,
+        )
+
+    return make
+
+
+near = st.sampled_from([0.0, -0.0, 1.0, 1.0 + 4e-6, 1.0 - 4e-6, 1.0 + 2e-5, 2.5])
+stamp = st.sampled_from([0.0, 1.0, 2.0, 2.0 + 1e-9])
+
+
+@st.composite
+def table1_cases(draw):
+    n_robots, n_tasks = draw(st.integers(2, 5)), draw(st.integers(1, 12))
+    receiver, sender = draw(
+        st.lists(st.integers(0, n_robots - 1), min_size=2, max_size=2, unique=True)
+    )
+
+    def row(items, size):
+        return draw(st.lists(items, min_size=size, max_size=size))
+
+    winner = st.integers(-1, n_robots - 1)
+    mine = BidState(
+        np.array(row(near, n_tasks)),
+        np.array(row(winner, n_tasks), dtype=np.int64),
+        np.array(row(stamp, n_robots)),
+    )
+    msg = BidTable(
+        sender=sender,
+        winning_bids=tuple(row(near, n_tasks)),
+        winners=tuple(row(winner, n_tasks)),
+        timestamps=tuple(row(stamp, n_robots)),
+    )
+    if draw(st.booleans()):  # many cells equal, as between neighbours of a converging swarm
+        keep = row(st.booleans(), n_tasks)
+        mine.winners[keep] = np.array(msg.winners)[keep]
+        mine.winning_bids[keep] = np.array(msg.winning_bids)[keep]
+    return receiver, mine, msg
+
+
+@settings(max_examples=400, deadline=None)
+@given(table1_cases())
+def test_sparse_table1_is_exactly_resolve_and_apply(case):
+    receiver, mine, msg = case
+    rows = BidState(
+        mine.winning_bids[None, :].copy(),
+        mine.winners[None, :].copy(),
+        mine.timestamps[None, :].copy(),
+    )
+    incoming = BidState.of(msg)
+    apply_actions(rows, resolve(np.array([receiver]), rows, msg.sender, incoming), incoming)
+    consensus(receiver, mine, msg, table_arrays(msg))
+    assert mine.winners.tolist() == rows.winners[0].tolist()
+    assert mine.winning_bids.tobytes() == rows.winning_bids[0].tobytes()
+    assert mine.timestamps.tolist() == rows.timestamps[0].tolist()
+
+
+def test_every_table1_cell_in_scalar_form_matches_the_table():
+    """Row by row: each (sender category, receiver category, conditions) of Table 1."""
+    receiver, sender, third, fourth = 0, 1, 2, 3
+    winners = {"sender": sender, "receiver": receiver, "other": third, "none": NONE}
+    for s_cat, z_k in winners.items():
+        for r_cat in ("receiver", "sender", "same_other", "different_other", "none"):
+            z_i = {
+                "receiver": receiver,
+                "sender": sender,
+                "none": NONE,
+                "same_other": z_k if s_cat == "other" else third,
+                "different_other": fourth,
+            }[r_cat]
+            if r_cat == "different_other" and s_cat != "other":
+                continue
+            for y_k, y_i in ((2.0, 1.0), (1.0, 2.0)):
+                for s_k in ([0.0, 0.0, 2.0, 2.0], [0.0, 0.0, 1.0, 1.0], [0.0, 0.0, 0.0, 0.0]):
+                    s_i = [0.0, 0.0, 1.0, 1.0]
+                    mine = BidState(np.array([y_i]), np.array([z_i]), np.array(s_i))
+                    msg = BidState(np.array([y_k]), np.array([z_k]), np.array(s_k))
+                    expected = resolve(
+                        np.array([receiver]),
+                        BidState(
+                            mine.winning_bids[None], mine.winners[None], mine.timestamps[None]
+                        ),
+                        sender,
+                        msg,
+                    )[0, 0]
+                    got = table1_action(receiver, sender, z_k, z_i, y_k, y_i, s_k, s_i)
+                    assert got == expected, (s_cat, r_cat, y_k, y_i, s_k)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, 5])
+def test_the_fast_core_gives_the_plain_cores_trace(seed):
+    """Same seed, same everything: fast paths change the cost, never a decision."""
+    rng = np.random.default_rng(seed)
+    n_robots, n_tasks, limit = int(rng.integers(3, 8)), int(rng.integers(2, 14)), 1 + seed % 3
+    robots = [f"r{i}" for i in range(n_robots)]
+    faults = random_schedule(robots, np.random.default_rng(seed), 30.0, heal_by=15.0)
+    link = LinkModel.from_config(
+        {
+            "latency_ms": {"dist": "uniform", "low": 0, "high": 150},
+            "loss": 0.2,
+            "duplicate": 0.05,
+            "reorder": 0.1,
+            "corrupt": 0.02,
+        }
+    )
+    fleet = random_fleet(seed, n_robots, n_tasks, tight=False)
+    graph = random_graph(seed, CONNECTED_KINDS[seed % len(CONNECTED_KINDS)], fleet)
+    gain = "retimed" if seed % 2 else "standard"
+    results = [
+        Simulator(
+            fleet,
+            graph,
+            limit,
+            wire.encode,
+            wire.decode,
+            seed=seed,
+            link=link,
+            faults=faults,
+            config=SimConfig(until=40.0, gain=gain),
+            core_factory=factory,
+        ).run()
+        for factory in (None, plain_cores(limit, gain))
+    ]
+    fast, plain = results
+    assert fast.trace_digest == plain.trace_digest, f"seed={seed}"
+    assert fast.allocation.paths == plain.allocation.paths
+    assert (fast.converged, fast.converged_at_s) == (plain.converged, plain.converged_at_s)
+    assert fast.traffic.as_dict() == plain.traffic.as_dict()
+    assert fast.events == plain.events
+
+
+def test_the_fast_core_under_the_ledger_gives_the_plain_cores_trace(monkeypatch):
+    """RobotNode edits its core's tables (claims, reopenings): the memo must see it."""
+    from consensus import robot as robot_module
+    from consensus.robot import NodeConfig
+    from swarm.scenario import load
+    from swarm.simulate import simulator
+
+    scenario = load("experiments/scenarios/lossy-partition.toml")
+
+    def digest():
+        config = SimConfig(until=30.0, ledger=NodeConfig(), check=True)
+        sim = simulator(scenario, seed=3, faults=scenario.faults, config=config)
+        result = sim.run()
+        return result.trace_digest, result.allocation.paths
+
+    fast = digest()
+    monkeypatch.setattr(robot_module, "AsyncBidder", PlainBidder)
+    assert digest() == fast
+
+
+odd_bid = st.sampled_from([0.0, -0.0, 0, 1, 2**53 + 1, 0.5, 3.0, 3.0 + 4e-6, 40.0])
+
+
+@st.composite
+def core_scripts(draw):
+    """A fleet and a script of steps for one core: peers' tables (with int and -0.0
+    bids, stale stamps), ticks, task arrivals, and a claim closing a task."""
+    seed, n_robots, n_tasks = (
+        draw(st.integers(0, 999)),
+        draw(st.integers(2, 4)),
+        draw(st.integers(1, 6)),
+    )
+    steps = []
+    for t in range(draw(st.integers(1, 25))):
+        kind = draw(st.sampled_from(["table", "table", "table", "tick", "task", "close"]))
+        if kind == "table":
+            sender = draw(st.integers(1, n_robots - 1))
+            winners = draw(
+                st.lists(st.integers(-1, n_robots - 1), min_size=n_tasks, max_size=n_tasks)
+            )
+            bids = draw(st.lists(odd_bid, min_size=n_tasks, max_size=n_tasks))
+            stamps = draw(
+                st.lists(
+                    st.sampled_from([0.0, t / 4, t / 4 + 1.0]), min_size=n_robots, max_size=n_robots
+                )
+            )
+            steps.append(
+                (
+                    "table",
+                    BidTable(
+                        sender=sender,
+                        winning_bids=tuple(bids),
+                        winners=tuple(winners),
+                        timestamps=tuple(stamps),
+                    ),
+                )
+            )
+        else:
+            steps.append((kind, draw(st.integers(0, n_tasks - 1))))
+    return seed, n_robots, n_tasks, steps
+
+
+@settings(max_examples=300, deadline=None)
+@given(core_scripts(), st.sampled_from(["standard", "retimed"]))
+def test_the_fast_core_steps_exactly_like_the_plain_one(script, gain):
+    seed, n_robots, n_tasks, steps = script
+    fleet = random_fleet(seed, n_robots, n_tasks, tight=False)
+    known = np.zeros(n_tasks, dtype=bool)
+    known[0] = True
+    cores = [kind(fleet, 0, 2, 0.0, gain=gain, known=known) for kind in (AsyncBidder, PlainBidder)]
+    outs = [core.on_start(0.0) for core in cores]
+    for n, (kind, arg) in enumerate(steps):
+        now = 0.05 * (n + 1)
+        for c, core in enumerate(cores):
+            if kind == "table":
+                outs[c] = core.on_message(arg, now)
+            elif kind == "tick":
+                outs[c] = core.on_tick(now + 9.0 * (arg % 2))  # sometimes past the timeout
+            elif kind == "task":
+                outs[c] = core.on_task(arg, now)
+            else:  # what RobotNode._leave_auction does to a claimed task
+                core.bidder.known[arg], core.closed[arg] = False, True
+                if arg in core.bidder.bundle:
+                    core.state.winners[arg], core.state.winning_bids[arg] = NONE, 0.0
+                    core.bidder.release_outbid()
+        fast, plain = cores
+        where = f"step {n} {kind}"
+        assert fast.state.winners.tolist() == plain.state.winners.tolist(), where
+        assert fast.state.winning_bids.tobytes() == plain.state.winning_bids.tobytes(), where
+        assert fast.state.timestamps.tolist() == plain.state.timestamps.tolist(), where
+        assert fast.bidder.known.tolist() == plain.bidder.known.tolist(), where
+        assert (fast.bidder.bundle, fast.bidder.path) == (plain.bidder.bundle, plain.bidder.path)
+        assert (fast.changed, fast.pending) == (plain.changed, plain.pending), where
+        assert fast.heard_at.tolist() == plain.heard_at.tolist(), where
+        assert fast.suspected.tolist() == plain.suspected.tolist(), where
+        assert outs[0].broadcast == outs[1].broadcast, where
+
+
+@pytest.mark.parametrize(
+    "configs",
+    [
+        [{"latency_ms": 20, "loss": 0.1}],
+        [
+            {"latency_ms": {"dist": "uniform", "low": 1, "high": 90}, "jitter_ms": 4, "loss": 0.2},
+            {"latency_ms": {"dist": "normal", "mean": 30, "std": 9}, "duplicate": 0.2},
+            {"latency_ms": 10, "corrupt": 0.3, "reorder": 0.2, "duplicate": 0.1},
+            {"burst": {"p_good_bad": 0.1, "p_bad_good": 0.4}, "bandwidth_kbps": 300},
+        ],
+    ],
+)
+def test_link_uniform_blocks_give_the_scalar_stream(configs):
+    """``Link`` serves its ``rng.random()`` draws from blocks; the fates must be those
+    of one scalar call per draw, through model swaps and non-uniform draws."""
+    from netsim.links import Link
+
+    blocked, scalar = (Link(LinkModel(), np.random.default_rng(11)) for _ in range(2))
+    fates = [[], []]
+    for n in range(1200):
+        model = LinkModel.from_config(configs[(n // 300) % len(configs)])
+        for c, link in enumerate((blocked, scalar)):
+            link.model = model
+            link._blocks = link._blocks and c == 0  # the scalar twin never uses blocks
+            fates[c].append(link.send(b"frame-%d" % n, n * 0.01, 0.3 if n % 7 == 0 else 0.0))
+    assert fates[0] == fates[1]
+    assert blocked._uniforms, "the twin under test must really draw in blocks"
