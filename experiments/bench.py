@@ -1,4 +1,4 @@
-"""Benchmarks: ``python3 -m experiments.bench allocate``, ``... sim`` and ``... ledger``.
+"""Benchmarks: ``python3 -m experiments.bench allocate``, ``... sim``, ``... ledger``, ``... live``.
 
 ``allocate`` times CBBA on random fleets of 10x30, 20x60, 50x150 and 100x300
 (robots x tasks) over full, ring and range graphs, and reports, per case,
@@ -17,6 +17,11 @@ same fleet and graph, measured in the same run.
 + claims, 5 voters and the rest learners) over lossy links and reports
 ledger commits per wall second and commit latency (virtual p50 / p95 by
 kind) against 5 robots, all voters, at 0 % loss, measured in the same run.
+
+``live`` (``experiments.bench_live``) launches one real process per robot
+(``swarm.launch``, loopback, no world) and reports, for a batch of 2N tasks,
+the time to all claims committed, time-to-claim p50 / p95, messages/s, CPU
+and peak memory per process, against the smallest fleet, in the same run.
 
 Shared by both kinds: the fleet of a size (``generated_fleet(seed=robots)``,
 so a size means the same fleet in every kind), best-of-``repeat`` timing, the
@@ -188,12 +193,18 @@ def run_ledger(args: argparse.Namespace) -> None:
     bench_ledger.report(bench_ledger.LedgerSetup.from_args(args))
 
 
+def run_live(args: argparse.Namespace) -> None:
+    from experiments import bench_live  # imported here: bench_live imports this module
+
+    bench_live.report(bench_live.LiveSetup.from_args(args))
+
+
 # -- command line ----------------------------------------------------------------
 def _parser() -> argparse.ArgumentParser:
-    from experiments import bench_ledger, bench_sim
+    from experiments import bench_ledger, bench_live, bench_sim
 
     parser = argparse.ArgumentParser(prog="python3 -m experiments.bench")
-    kinds = parser.add_subparsers(dest="kind", required=True, metavar="{allocate,sim,ledger}")
+    kinds = parser.add_subparsers(dest="kind", required=True, metavar="{allocate,sim,ledger,live}")
     allocate = kinds.add_parser("allocate", help="synchronous CBBA vs SGA on full/ring/range")
     _shared_flags(allocate, SIZES, repeat=3)
     allocate.add_argument("--seeds", type=int, default=20)
@@ -205,6 +216,9 @@ def _parser() -> argparse.ArgumentParser:
     ledger = kinds.add_parser("ledger", help="CBBA + Raft + claim ledger in netsim, lossy links")
     bench_ledger.add_flags(ledger)
     ledger.set_defaults(run=run_ledger)
+    live = kinds.add_parser("live", help="one process per robot over ZeroMQ, a batch of 2N tasks")
+    bench_live.add_flags(live)
+    live.set_defaults(run=run_live)
     return parser
 
 

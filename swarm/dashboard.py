@@ -1,58 +1,204 @@
 """The live terminal dashboard of ``swarm run`` (rich), fed by the agents' status files.
 
-One row per robot: Raft role and term, the leader it follows, the task it is
-executing, its CBBA path, applied log length, frames sent and dropped by
-reason.  Refreshed twice a second until ``end`` (wall clock).
+Theory of operation
+-------------------
+Every second each agent replaces ``RUN/status/ROBOT.json`` (``swarm.agent``);
+twice a second the dashboard reads them all (``Launch.statuses``) and the
+complete lines of the agents' traces (``read_events``), and draws:
+
+* one row per robot: health, battery, Raft role and term, the leader it
+  follows, the task it is executing, its CBBA path, applied log length,
+  frames sent and dropped by reason;
+* a fleet line: robots by health; open / claimed / done tasks; messages/s;
+  drops by reason over the fleet.
+
+Task counts (``task_counts``): from the ledger if a status carries them (a
+``tasks`` field ``{"open": n, "claimed": n, "done": n}``; the replica with
+the longest applied log is the most up to date, so its counts are shown);
+otherwise derived from the committed events of the traces -- a task is done
+after ``completion_committed``, claimed after ``claim_committed`` until a
+``lease_expired`` returns it, and open once arrived (``arrival_s`` from the
+epoch) and neither.  Messages/s (``SendRate``): the fleet's total ``sent``
+now minus the total ``RATE_WINDOW_S`` ago (the oldest snapshot kept), over
+the seconds between; None until two snapshots exist.  The pure functions
+(``fleet_summary``, ``SendRate``, ``task_counts``) are what the tests check;
+``watch`` only draws them.
 """
 
 from __future__ import annotations
 
 import time
+from collections import Counter, deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
-from rich.console import Console
+from rich.console import Console, Group
 from rich.live import Live
 from rich.table import Table
+from rich.text import Text
+
+from swarm import trace as traces
+
+RATE_WINDOW_S = 3.0
+ROBOT_COLUMNS = (
+    "robot",
+    "health",
+    "battery",
+    "role",
+    "term",
+    "leader",
+    "executing",
+    "path",
+    "applied",
+    "sent",
+    "drops",
+)
+Status = Mapping[str, Any]
 
 
-def table(statuses: dict[str, dict[str, Any]], remaining: float) -> Table:
+# -- reading a live run ------------------------------------------------------------------
+def read_events(trace_dir: Path) -> list[dict[str, Any]]:
+    """Every complete trace line of a running swarm, ordered by ``t``.
+
+    A last line without its newline is being written right now and is left for
+    the next read; a complete line that is not a JSON event is a UsageError.
+    """
+    paths = sorted(trace_dir.glob("*.jsonl"))
+    events = [e for path in paths for e in traces.read(path, complete_lines_only=True)]
+    return sorted(events, key=lambda e: float(e["t"]))
+
+
+# -- the pure summaries ------------------------------------------------------------------
+def drops(counts: Mapping[str, int]) -> dict[str, int]:
+    """``{"dropped:loss": 3, "sent": 9}`` -> ``{"loss": 3}``."""
+    return {k.split(":", 1)[1]: n for k, n in sorted(counts.items()) if k.startswith("dropped:")}
+
+
+def total_sent(statuses: Mapping[str, Status]) -> int:
+    return sum(int(s.get("counts", {}).get("sent", 0)) for s in statuses.values())
+
+
+@dataclass
+class SendRate:
+    """Fleet messages/s over the last ``window_s``, from successive status snapshots."""
+
+    window_s: float = RATE_WINDOW_S
+    snapshots: deque[tuple[float, int]] = field(default_factory=deque)
+
+    def update(self, now: float, statuses: Mapping[str, Status]) -> float | None:
+        self.snapshots.append((now, total_sent(statuses)))
+        while len(self.snapshots) > 2 and now - self.snapshots[1][0] >= self.window_s:
+            self.snapshots.popleft()  # keep one snapshot at least window_s old
+        (then, before), (_, sent) = self.snapshots[0], self.snapshots[-1]
+        return (sent - before) / (now - then) if now > then else None
+
+
+def task_counts(
+    statuses: Mapping[str, Status], events: Sequence[Mapping[str, Any]], arrived: int
+) -> dict[str, int]:
+    """Open / claimed / done tasks (module docstring: ledger field, else the trace)."""
+    with_tasks = [s for s in statuses.values() if isinstance(s.get("tasks"), Mapping)]
+    if with_tasks:
+        newest = max(with_tasks, key=lambda s: int(s.get("applied") or 0))
+        return {k: int(newest["tasks"].get(k, 0)) for k in ("open", "claimed", "done")}
+    state: dict[str, str] = {}
+    for e in events:
+        task, kind = e.get("task"), e["event"]
+        if task is None or state.get(task) == "done":
+            continue
+        if kind == "completion_committed":
+            state[task] = "done"
+        elif kind == "claim_committed":
+            state[task] = "claimed"
+        elif kind == "lease_expired":
+            state[task] = "open"
+    held = Counter(v for v in state.values() if v != "open")
+    return {
+        "open": max(0, arrived - held["claimed"] - held["done"]),
+        "claimed": held["claimed"],
+        "done": held["done"],
+    }
+
+
+@dataclass(frozen=True)
+class FleetSummary:
+    health: dict[str, int]
+    tasks: dict[str, int]
+    sent: int
+    messages_per_s: float | None
+    drops: dict[str, int]
+
+    def line(self) -> str:
+        health = ", ".join(f"{n} {state}" for state, n in sorted(self.health.items()))
+        tasks = " / ".join(f"{self.tasks[k]} {k}" for k in ("open", "claimed", "done"))
+        rate = "-" if self.messages_per_s is None else f"{self.messages_per_s:.0f}"
+        dropped = ", ".join(f"{k} {n}" for k, n in self.drops.items()) or "none"
+        return (
+            f"fleet: {health or 'no robots yet'} | tasks {tasks} | "
+            f"{self.sent} sent, {rate} msg/s | drops: {dropped}"
+        )
+
+
+def fleet_summary(
+    statuses: Mapping[str, Status],
+    events: Sequence[Mapping[str, Any]],
+    arrived: int,
+    messages_per_s: float | None,
+) -> FleetSummary:
+    fleet_drops: Counter[str] = Counter()
+    for s in statuses.values():
+        fleet_drops.update(drops(s.get("counts", {})))
+    return FleetSummary(
+        health=dict(Counter(str(s.get("health", "unknown")) for s in statuses.values())),
+        tasks=task_counts(statuses, events, arrived),
+        sent=total_sent(statuses),
+        messages_per_s=messages_per_s,
+        drops=dict(sorted(fleet_drops.items())),
+    )
+
+
+# -- drawing -----------------------------------------------------------------------------
+def table(statuses: Mapping[str, Status], remaining: float) -> Table:
     view = Table(title=f"swarm — live ({max(0.0, remaining):.0f} s left)")
-    for column in (
-        "robot",
-        "role",
-        "term",
-        "leader",
-        "executing",
-        "path",
-        "applied",
-        "sent",
-        "drops",
-    ):
+    for column in ROBOT_COLUMNS:
         view.add_column(column)
     for robot, s in sorted(statuses.items()):
-        counts = s.get("counts", {})
-        drops = ", ".join(
-            f"{k.split(':', 1)[1]} {v}"
-            for k, v in sorted(counts.items())
-            if k.startswith("dropped:")
-        )
-        view.add_row(
-            robot,
-            str(s.get("role")),
-            str(s.get("term")),
-            str(s.get("leader")),
-            str(s.get("task") or "-"),
-            " ".join(s.get("path", [])) or "-",
-            str(s.get("applied")),
-            str(counts.get("sent", 0)),
-            drops or "-",
-        )
+        view.add_row(*robot_row(robot, s))
     return view
 
 
+def robot_row(robot: str, s: Status) -> list[str]:
+    counts = s.get("counts", {})
+    battery = s.get("battery")
+    return [
+        robot,
+        str(s.get("health", "-")),
+        "-" if battery is None else f"{float(battery):.0f}%",
+        str(s.get("role")),
+        str(s.get("term")),
+        str(s.get("leader")),
+        str(s.get("task") or "-"),
+        " ".join(s.get("path", [])) or "-",
+        str(s.get("applied")),
+        str(counts.get("sent", 0)),
+        ", ".join(f"{k} {n}" for k, n in drops(counts).items()) or "-",
+    ]
+
+
 def watch(run: Any, end: float) -> None:
-    console = Console()
+    console, rate = Console(), SendRate()
     with Live(table({}, end - time.time()), console=console, refresh_per_second=4) as live:
         while time.time() < end and any(p.poll() is None for p in run.procs.values()):
-            live.update(table(run.statuses(), end - time.time()))
+            statuses = run.statuses()
+            summary = _summary(run, statuses, rate)
+            live.update(Group(table(statuses, end - time.time()), Text(summary.line())))
             run.control.serve(0.5)
+
+
+def _summary(run: Any, statuses: Mapping[str, Status], rate: SendRate) -> FleetSummary:
+    now = time.time()
+    arrived = sum(1 for t in run.scenario.tasks if t.arrival <= now - run.epoch)
+    events = read_events(run.run / "trace")
+    return fleet_summary(statuses, events, arrived, rate.update(now, statuses))

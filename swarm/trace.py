@@ -21,21 +21,26 @@ from consensus.errors import UsageError
 from netsim.invariants import ExecutionChecker, Violation
 
 
-def read(path: str | Path) -> list[dict[str, Any]]:
-    """Events of one JSONL file; a line that is not an event is a UsageError naming it."""
-    events = []
-    with open(path, encoding="utf-8") as lines:
-        for number, line in enumerate(lines, 1):
-            if not line.strip():
-                continue
-            try:
-                event = json.loads(line)
-            except json.JSONDecodeError:
-                raise UsageError(f"{path}:{number}: not a JSON object") from None
-            if not isinstance(event, dict) or "t" not in event or "event" not in event:
-                raise UsageError(f"{path}:{number}: an event needs t and event")
-            events.append(event)
-    return events
+def read(path: str | Path, *, complete_lines_only: bool = False) -> list[dict[str, Any]]:
+    """Events of one JSONL file; a line that is not an event is a UsageError naming it.
+
+    ``complete_lines_only``: a last line without its newline is being written
+    right now (a running swarm) and is left for the next read.
+    """
+    text = Path(path).read_text(encoding="utf-8")
+    lines = text.split("\n")[:-1] if complete_lines_only else text.splitlines()
+    return [event(line, path, n) for n, line in enumerate(lines, 1) if line.strip()]
+
+
+def event(line: str, path: str | Path, number: int) -> dict[str, Any]:
+    """One trace line as an event, or a UsageError naming the file and line."""
+    try:
+        parsed = json.loads(line)
+    except json.JSONDecodeError:
+        raise UsageError(f"{path}:{number}: not a JSON object") from None
+    if not isinstance(parsed, dict) or "t" not in parsed or "event" not in parsed:
+        raise UsageError(f"{path}:{number}: an event needs t and event")
+    return parsed
 
 
 def merge(paths: Iterable[str | Path]) -> list[dict[str, Any]]:

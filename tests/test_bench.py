@@ -142,3 +142,68 @@ def test_ledger_prints_commits_latencies_and_the_five_voter_baseline(capsys):
             assert int(row["n"]) > 0 and float(row["p95_ms"]) >= float(row["p50_ms"]) > 0
             assert float(row["p50_vs_base"]) > 0
     assert {row["p50_vs_base"] for row in latency[:2]} == {"1.000"}
+
+
+# -- live ------------------------------------------------------------------------
+def test_live_batch_scenario_has_2n_servable_tasks_arriving_at_once():
+    from consensus.fleet import capable
+    from experiments.bench_live import LiveSetup, batch_scenario
+
+    setup = LiveSetup(robots=(3,), batch_at=4.0, task_duration=0.5)
+    for n_robots in (3, 7):
+        scenario, _ = batch_scenario(n_robots, setup)
+        assert len(scenario.robots) == n_robots and len(scenario.tasks) == 2 * n_robots
+        assert {(t.arrival, t.earliest, t.duration) for t in scenario.tasks} == {(4.0, 4.0, 0.5)}
+        for task in scenario.tasks:
+            assert any(capable(robot, task) for robot in scenario.robots), task.id
+
+
+def test_live_bad_robot_lists_are_usage_errors(capsys):
+    from consensus.errors import UsageError
+    from experiments.bench_live import parse_robots
+
+    assert parse_robots("5, 20,100") == [5, 20, 100]
+    for bad in ("abc", "5,,20", "0", "-3", ""):
+        with pytest.raises(UsageError, match="--robots: expected N"):
+            parse_robots(bad)
+        with pytest.raises(SystemExit) as exit_info:
+            main(["live", "--robots", bad])
+        assert exit_info.value.code == 2
+        assert "--robots: expected N[,N...]" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["live", "--limit", "soon"])
+    assert "positive number of seconds, got 'soon'" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_live_three_robots_commit_every_claim_and_leave_no_process(capsys, monkeypatch):
+    import os
+
+    from experiments import bench_live
+
+    launched: list[bench_live.Launch] = []
+
+    class Recorded(bench_live.Launch):
+        def start(self) -> None:
+            launched.append(self)
+            super().start()
+
+    monkeypatch.setattr(bench_live, "Launch", Recorded)
+    out = run(capsys, "live", "--robots", "3", "--limit", "30")
+    claims, resources, ratios = tables(out)
+    assert list(claims[0]) == bench_live.CLAIM_COLUMNS
+    assert list(resources[0]) == bench_live.RESOURCE_COLUMNS
+    row = {**claims[0], **resources[0]}
+    assert row["committed"] == "6/6" and row["all_committed"] == "True"
+    assert row["violations"] == "0"
+    assert 0 < float(row["p50_ms"]) <= float(row["p95_ms"])
+    assert float(row["all_claims_s"]) * 1e3 >= float(row["p95_ms"])
+    assert float(row["msgs_per_s"]) > 0 and float(row["rss_mb_max"]) > 0
+    assert float(row["cpu_s_mean"]) > 0 and float(row["cpu_s_reaped"]) > 0
+    assert ratios[0]["all_claims_s_vs_base"] == "1.000"
+    (launch,) = launched
+    assert len(launch.procs) == 3 and not launch.run.exists()  # run directory removed
+    for robot, proc in launch.procs.items():
+        assert proc.returncode is not None, f"{robot} still running"
+        with pytest.raises(ProcessLookupError):
+            os.kill(proc.pid, 0)

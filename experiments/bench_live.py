@@ -1,0 +1,436 @@
+"""The ``live`` benchmark: real robot processes over ZeroMQ, a batch of 2N tasks.
+
+``python3 -m experiments.bench live [--robots 5,20,50,100] [--limit S]
+[--batch-at S] [--task-duration S] [--start-per-robot S] [--seed N] [--keep]``
+
+Theory of operation
+-------------------
+For each fleet size N the benchmark builds a scenario of N robots and 2N
+tasks of the embedded default warehouse's kinds (``experiments.trial.
+scaled_fleet``: robot ``i`` copies default robot ``i mod 5``, task ``j``
+copies default task ``j mod 15`` -- below 5 robots, of the kinds those robots
+can serve -- positions jittered from ``--seed``).  Every
+task arrives at one instant, ``--batch-at`` seconds after the shared epoch
+(so Raft has elected a leader and the robots have joined; the leader's
+election time is reported beside it); no window (it may start any time after
+the batch) and every duration is ``--task-duration``, so the numbers measure
+allocation and commit rather than the work.  The scenario is written as TOML
+and read back with ``swarm.scenario.loads``: the agents parse the same text.
+
+It runs live with ``swarm.launch.Launch(world=False)``: one ``swarm.agent``
+process per robot on loopback, executing by duration.  The start delay (the
+shared epoch) scales with N, ``max(START_DELAY_S, --start-per-robot * N)``,
+because 100 Python processes importing numpy and zmq on 2 cores take tens of
+seconds to start; the agents wait for their peers' endpoints until
+``peer_wait_s`` (``swarm.agent``) past the epoch.  While the case runs, the
+benchmark samples every agent's ``/proc/PID/stat`` (utime + stime) and
+``/proc/PID/status`` (``VmHWM``: peak resident set) every ``SAMPLE_S`` and
+reads the agents' traces; it stops when all 2N claims have committed or ``--limit`` seconds
+after the batch, whichever is first, and ``Launch.stop`` stops and reaps
+every process by PID.  Run directories, with the agents' fsynced write-ahead
+logs, go where ``tempfile`` puts them (``TMPDIR``; the title says where):
+WAL fsyncs are a large part of the cost on a disk, so ``TMPDIR=/dev/shm``
+measures the same run without them.  ``resource.getrusage(RUSAGE_CHILDREN)``
+before and after gives the exact CPU of the reaped agents, as a cross-check
+of the sampled total.
+
+Reported per case, first table (claims): ``exited``, agents that ended
+before the stop (a peer-wait timeout, a crash: their ``RUN/ROBOT.log`` says
+why; ``--keep`` keeps it); ``startup_s`` (wall from spawning the first agent
+to every endpoint published) against the ``epoch_s`` delay used;
+``leader_s`` (first ``leader_elected``, seconds after the epoch);
+``committed`` claims of 2N (first ``claim_committed`` per task in the merged
+trace) and ``all_committed``; ``all_claims_s`` (batch to the last first
+claim; the time limit when not all committed); time-to-claim p50 / p95 in ms
+(batch to a task's first committed claim, ``numpy.percentile``);
+``violations`` from ``swarm.trace.check``.  Second table (resources):
+``msgs_per_s`` (frames sent by all agents, from their final counts, per
+second from the epoch to the stop); per process CPU seconds (mean, max) and
+peak RSS in MB (mean, max); ``cpu_util`` (agents' CPU seconds / (wall x
+cores)).  Third table: each case's ratios to the baseline, the smallest N in
+``--robots`` (5 in the default list), measured in the same run.  Numbers are
+measurements on this machine, never thresholds.
+
+Why time-to-claim has a floor: a robot claims its path's head only after
+winning it continuously for ``NodeConfig.claim_stable_s`` (1 s), and holds
+one claim at a time, so a robot's second task is claimed after its first is
+done (``--task-duration`` plus a commit).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import resource
+import shutil
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, fields, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from consensus.errors import UsageError
+from consensus.fleet import Robot, Task, capable
+from experiments.bench import print_rows
+from experiments.trial import scaled_fleet
+from swarm import trace as traces
+from swarm.dashboard import read_events
+from swarm.launch import START_DELAY_S, Launch
+from swarm.scenario import Scenario, loads
+
+DEFAULT_ROBOTS = (5, 20, 50, 100)
+TASKS_PER_ROBOT = 2
+STARTUP_S_PER_ROBOT = 1.0
+"""Default start delay per robot: 0.5 s of wall per agent measured up to 20 robots on 2
+shared cores, ~1 s at 100 (more processes polling for their peers, WAL creation)."""
+SAMPLE_S = 0.5
+CLOCK_TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
+CLAIM_COLUMNS = (
+    "robots tasks exited epoch_s startup_s leader_s committed all_committed all_claims_s"
+    " p50_ms p95_ms violations"
+).split()
+RESOURCE_COLUMNS = (
+    "robots msgs_per_s cpu_s_mean cpu_s_max cpu_s_reaped cpu_util rss_mb_mean rss_mb_max"
+).split()
+RATIO_COLUMNS = ("all_claims_s", "p50_ms", "p95_ms", "msgs_per_s", "cpu_s_mean", "rss_mb_mean")
+
+
+@dataclass(frozen=True)
+class LiveSetup:
+    robots: tuple[int, ...] = DEFAULT_ROBOTS
+    limit: float = 120.0
+    batch_at: float = 3.0
+    task_duration: float = 1.0
+    seed: int = 1
+    keep: bool = False
+    start_per_robot: float = STARTUP_S_PER_ROBOT
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> LiveSetup:
+        values = {f.name: getattr(args, f.name) for f in fields(cls)}  # one flag per field
+        return cls(**{**values, "robots": tuple(args.robots)})
+
+    def describe(self) -> str:
+        return (
+            f"{TASKS_PER_ROBOT}N tasks at t={self.batch_at:g} s, duration {self.task_duration:g}"
+            f" s, seed {self.seed}, limit {self.limit:g} s after the batch, {os.cpu_count()} cores,"
+            f" run directories (WALs) in {tempfile.gettempdir()}"
+        )
+
+
+# -- command line ----------------------------------------------------------------------
+def parse_robots(text: str) -> list[int]:
+    """``"5,20,100"`` -> ``[5, 20, 100]``; anything else is a UsageError naming --robots."""
+    items = [item.strip() for item in text.split(",")]
+    if not all(item.isdigit() and int(item) >= 1 for item in items):
+        raise UsageError(f"--robots: expected N[,N...] with every N >= 1, got {text!r}")
+    return [int(item) for item in items]
+
+
+def parse_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise UsageError(f"expected a positive number of seconds, got {text!r}")
+    return value
+
+
+def _argtype(parse: Callable[[str], Any]) -> Callable[[str], Any]:
+    """An argparse type from a parser raising UsageError (argparse prints its message)."""
+
+    def convert(text: str) -> Any:
+        try:
+            return parse(text)
+        except UsageError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    return convert
+
+
+def add_flags(parser: argparse.ArgumentParser) -> None:
+    seconds = _argtype(parse_seconds)
+    default = ",".join(map(str, DEFAULT_ROBOTS))
+    parser.add_argument("--robots", type=_argtype(parse_robots), default=default)
+    parser.add_argument("--limit", type=seconds, default=120.0, help="s after the batch, per N")
+    parser.add_argument("--batch-at", type=seconds, default=3.0, help="s after the epoch")
+    parser.add_argument("--task-duration", type=seconds, default=1.0)
+    parser.add_argument("--seed", type=int, default=1, help="position jitter of the fleet")
+    parser.add_argument("--start-per-robot", type=seconds, default=STARTUP_S_PER_ROBOT)
+    parser.add_argument("--keep", action="store_true", help="keep each case's run directory")
+
+
+# -- the scenario ----------------------------------------------------------------------
+def batch_scenario(n_robots: int, setup: LiveSetup) -> tuple[Scenario, str]:
+    """N robots and 2N tasks of the default's kinds, all arriving at ``batch_at``."""
+    text = resources.files("swarm").joinpath("default.toml").read_text(encoding="utf-8")
+    base = servable(loads(text, "<embedded default>"), n_robots)
+    fleet = scaled_fleet(base, n_robots, TASKS_PER_ROBOT * n_robots, setup.seed)
+    toml = "\n".join(
+        [
+            _head(base, n_robots, setup),
+            *(_robot_toml(r) for r in fleet.robots),
+            *(_task_toml(t, setup) for t in fleet.tasks),
+        ]
+    )
+    return loads(toml, f"<live bench {n_robots} robots>"), toml
+
+
+def servable(base: Scenario, n_robots: int) -> Scenario:
+    """The base with only the task kinds its first N robot kinds can serve (for N < 5)."""
+    kinds = base.robots[:n_robots]
+    return replace(base, tasks=tuple(t for t in base.tasks if any(capable(r, t) for r in kinds)))
+
+
+def _head(base: Scenario, n_robots: int, setup: LiveSetup) -> str:
+    world = base.world
+    return (
+        _table(
+            "[scenario]",
+            name=f"live-bench-{n_robots}",
+            seed=setup.seed,
+            duration_s=setup.batch_at + setup.limit + 10.0,  # agents outlive the case; stop ends it
+            task_rate_per_s=0.0,
+        )
+        + _table(
+            "[world]",
+            size=list(world.size),
+            obstacles=[[list(p) for p in poly] for poly in world.obstacles],
+            docks=[list(d) for d in world.docks],
+            robot_radius=world.robot_radius,
+        )
+        + _table("[allocation]", bundle_limit=base.bundle_limit)
+        + _table("[network]", topology="full")
+    )
+
+
+def _robot_toml(robot: Robot) -> str:
+    payload = {} if math.isinf(robot.max_payload) else {"max_payload": robot.max_payload}
+    return _table(
+        "[[robots]]",
+        id=robot.id,
+        position=list(robot.position),
+        speed=robot.speed,
+        skills=sorted(robot.skills),
+        available_at=robot.available_at,
+        battery=robot.battery,
+        **payload,
+    )
+
+
+def _task_toml(task: Task, setup: LiveSetup) -> str:
+    """No window: the task may start any time after the batch."""
+    return _table(
+        "[[tasks]]",
+        id=task.id,
+        position=list(task.position),
+        skill=task.skill,
+        value=task.value,
+        discount=task.discount,
+        duration=setup.task_duration,
+        payload=task.payload,
+        priority=task.priority,
+        arrival_s=setup.batch_at,
+    )
+
+
+def _table(header: str, **keys: Any) -> str:
+    """One TOML table; JSON spells these strings, numbers and arrays as TOML does."""
+    return "\n".join([header, *(f"{k} = {json.dumps(v)}" for k, v in keys.items())]) + "\n"
+
+
+# -- one live case ---------------------------------------------------------------------
+@dataclass
+class Sampler:
+    """Per-PID CPU seconds and peak RSS from /proc, kept from the last readable sample."""
+
+    cpu_s: dict[int, float] = field(default_factory=dict)
+    peak_kb: dict[int, int] = field(default_factory=dict)
+
+    def sample(self, pids: Sequence[int]) -> None:
+        for pid in pids:
+            try:
+                stat = Path(f"/proc/{pid}/stat").read_text()
+                status = Path(f"/proc/{pid}/status").read_text()
+            except (FileNotFoundError, ProcessLookupError):
+                continue  # exited since the last sample: that sample is its final one
+            ticks = stat.rsplit(")", 1)[1].split()  # comm may hold spaces; fields follow ")"
+            self.cpu_s[pid] = (int(ticks[11]) + int(ticks[12])) * CLOCK_TICK_S  # utime, stime
+            for line in status.splitlines():
+                if line.startswith("VmHWM:"):
+                    self.peak_kb[pid] = max(self.peak_kb.get(pid, 0), int(line.split()[1]))
+
+
+@dataclass
+class Observed:
+    """What the benchmark saw of one case while it ran (wall clock, ``time.time``)."""
+
+    started: float
+    epoch_s: float
+    """The start delay given to Launch."""
+    sampler: Sampler = field(default_factory=Sampler)
+    published_at: float | None = None
+    stopped: float = math.nan
+    reaped_cpu_s: float = math.nan
+    exited: int = 0
+    """Agents that had ended before the benchmark stopped them (see their logs)."""
+
+
+def run_case(n_robots: int, setup: LiveSetup) -> dict[str, Any]:
+    """One live run of N robots; always stops every process it started."""
+    scenario, text = batch_scenario(n_robots, setup)
+    delay = max(START_DELAY_S, setup.start_per_robot * n_robots)
+    before = _children_cpu_s()
+    run = Launch(scenario, text, scenario.duration_s, setup.seed, world=False, start_delay_s=delay)
+    seen = Observed(started=time.time(), epoch_s=delay)
+    try:
+        run.start()
+        _watch(run, seen, setup)
+        ended = [robot for robot, p in run.procs.items() if p.poll() is not None]
+        seen.exited = len(ended)
+        _say_why(run, ended)
+    finally:
+        run.stop()
+    seen.stopped, seen.reaped_cpu_s = time.time(), _children_cpu_s() - before
+    events = traces.merge((run.run / "trace").glob("*.jsonl"))
+    row = _row(run, setup, seen, events)
+    if setup.keep:
+        traces.write(events, run.run / "merged.jsonl")
+        print(f"{n_robots} robots: run directory kept at {run.run}")
+    else:
+        shutil.rmtree(run.run)
+    return row
+
+
+def _children_cpu_s() -> float:
+    """CPU seconds of every reaped child so far (this process's RUSAGE_CHILDREN)."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _watch(run: Launch, seen: Observed, setup: LiveSetup) -> None:
+    """Sample /proc and the traces until every task is claimed or the limit passes."""
+    deadline = run.epoch + setup.batch_at + setup.limit
+    n_tasks = len(run.scenario.tasks)
+    while time.time() < deadline and any(p.poll() is None for p in run.procs.values()):
+        seen.sampler.sample([p.pid for p in run.procs.values()])
+        if seen.published_at is None and _published(run) == len(run.procs):
+            seen.published_at = time.time()
+        if len(first_claims(read_events(run.run / "trace"))) == n_tasks:
+            return
+        run.control.serve(SAMPLE_S)  # the sampling interval; `swarm status` works meanwhile
+
+
+def _say_why(run: Launch, ended: Sequence[str]) -> None:
+    """Print the last log line of agents that ended early, once per distinct line."""
+    reasons: dict[str, list[str]] = {}
+    for robot in ended:
+        lines = (run.run / f"{robot}.log").read_text(errors="replace").strip().splitlines()
+        reasons.setdefault(lines[-1] if lines else "(empty log)", []).append(robot)
+    for line, robots in reasons.items():
+        print(f"{len(robots)} agent(s) ended early ({robots[0]}, ...): {line}", file=sys.stderr)
+
+
+def _published(run: Launch) -> int:
+    return sum(1 for p in (run.run / "endpoints").iterdir() if not p.name.startswith("."))
+
+
+def first_claims(events: Sequence[dict[str, Any]]) -> dict[str, float]:
+    """Task -> time (s after the epoch) of its first committed claim."""
+    first: dict[str, float] = {}
+    for e in events:
+        if e["event"] == "claim_committed":
+            first[e["task"]] = min(float(e["t"]), first.get(e["task"], math.inf))
+    return first
+
+
+def final_sent(events: Sequence[dict[str, Any]]) -> int:
+    """Frames sent by all agents: the counts each wrote with its applied log at exit."""
+    return sum(int(e["counts"].get("sent", 0)) for e in events if e["event"] == "applied_log")
+
+
+def _row(
+    run: Launch, setup: LiveSetup, seen: Observed, events: list[dict[str, Any]]
+) -> dict[str, Any]:
+    n_tasks = len(run.scenario.tasks)
+    waits = [t - setup.batch_at for t in first_claims(events).values()]
+    complete = len(waits) == n_tasks
+    cpu = list(seen.sampler.cpu_s.values()) or [math.nan]
+    peak = [kb / 1024 for kb in seen.sampler.peak_kb.values()] or [math.nan]
+    leaders = [float(e["t"]) for e in events if e["event"] == "leader_elected"]
+    return {
+        "robots": len(run.scenario.robots),
+        "tasks": n_tasks,
+        "exited": seen.exited,
+        "epoch_s": seen.epoch_s,
+        "startup_s": _since(seen.published_at, seen.started),
+        "leader_s": min(leaders) if leaders else math.nan,
+        "committed": f"{len(waits)}/{n_tasks}",
+        "all_committed": complete,
+        "all_claims_s": max(waits) if complete else setup.limit,
+        "p50_ms": _percentile(waits, 50) * 1e3,
+        "p95_ms": _percentile(waits, 95) * 1e3,
+        "msgs_per_s": final_sent(events) / max(seen.stopped - run.epoch, 1e-9),
+        "cpu_s_mean": float(np.mean(cpu)),
+        "cpu_s_max": max(cpu),
+        "cpu_s_reaped": seen.reaped_cpu_s,
+        "cpu_util": seen.reaped_cpu_s / ((seen.stopped - seen.started) * (os.cpu_count() or 1)),
+        "rss_mb_mean": float(np.mean(peak)),
+        "rss_mb_max": max(peak),
+        "violations": len(traces.check(events)),
+    }
+
+
+def _since(at: float | None, start: float) -> float:
+    return math.nan if at is None else at - start
+
+
+def _percentile(values: Sequence[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else math.nan
+
+
+def ratios(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each case against the first (the baseline): the RATIO_COLUMNS as ratios; nan where
+    either side has no number (``all_claims_s`` counts only when all claims committed)."""
+    base = rows[0]
+    return [
+        {"robots": row["robots"], "vs": base["robots"]}
+        | {f"{k}_vs_base": _ratio(row, base, k) for k in RATIO_COLUMNS}
+        for row in rows
+    ]
+
+
+def _ratio(row: dict[str, Any], base: dict[str, Any], key: str) -> float:
+    if key == "all_claims_s" and not (row["all_committed"] and base["all_committed"]):
+        return math.nan
+    return float(row[key] / base[key]) if base[key] else math.nan
+
+
+def _only(row: dict[str, Any], columns: Sequence[str]) -> dict[str, Any]:
+    return {k: row[k] for k in columns}
+
+
+# -- the report ------------------------------------------------------------------------
+def measure(setup: LiveSetup) -> list[dict[str, Any]]:
+    """One row per fleet size, smallest (the baseline) first."""
+    return [run_case(n, setup) for n in sorted(set(setup.robots))]
+
+
+def report(setup: LiveSetup) -> list[dict[str, Any]]:
+    rows = measure(setup)
+    print(f"live swarm, one process per robot on loopback: {setup.describe()}")
+    print_rows([_only(row, CLAIM_COLUMNS) for row in rows], "claims of a batch of 2N tasks")
+    print_rows([_only(row, RESOURCE_COLUMNS) for row in rows], "messages, CPU, memory per process")
+    print_rows(ratios(rows), f"against the baseline, {rows[0]['robots']} robots, same run")
+    for row in rows:
+        if not row["all_committed"]:
+            print(f"{row['robots']} robots: only {row['committed']} claims committed in the limit")
+    return rows
