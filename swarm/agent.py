@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from consensus.async_cbba import Output
 from consensus.errors import PeerError
 from consensus.fleet import Fleet, Task, with_slots
 from consensus.robot import NodeConfig, RobotNode
@@ -183,8 +184,8 @@ class Agent:
         end = self.epoch + float(self.config["duration_s"])
         while not self.stop and time.time() < end:
             due = min(next_tick, self.transport.next_due() or next_tick)
-            for sender, frame in self.transport.receive(due - time.monotonic()):
-                self.deliver(sender, frame)
+            frames = self.transport.receive(due - time.monotonic())
+            self.perform_all([self.deliver(sender, frame) for sender, frame in frames])
             self.transport.flush()
             if time.monotonic() >= next_tick:
                 next_tick = time.monotonic() + TICK_S
@@ -217,16 +218,17 @@ class Agent:
         if net.get("estop"):
             self.perform(self.node.emergency_stop("launcher", now))
 
-    def deliver(self, sender: str, frame: bytes) -> None:
+    def deliver(self, sender: str, frame: bytes) -> Output | None:
+        """Step the node with one frame; None (counted) for junk or a stranger."""
         if sender not in self.fleet.robot_index:
             self.transport.counts["dropped:unknown_sender"] += 1
-            return
+            return None
         try:
             msg = wire.decode(frame)
         except PeerError:
             self.transport.counts["dropped:malformed"] += 1
-            return
-        self.perform(self.node.on_message(msg, self.clock.now(), sender))
+            return None
+        return self.node.on_message(msg, self.clock.now(), sender)
 
     def arrivals(self, now: float) -> None:
         elapsed = time.time() - self.epoch
@@ -240,15 +242,27 @@ class Agent:
         for spec in read_inbox(self.run / "inbox", self.inbox_seen):
             self.perform(self.node.submit(spec, now))
 
-    def perform(self, out: Any) -> None:
-        for ready in out.persist:  # durable (fsync) before any message leaves
-            self.wal.save(ready.hard_state, ready.entries, ready.snapshot)
-        for event in out.events:
-            self.record(event.pop("event"), **event)
-        for to, msg in out.sends:
-            self.transport.send(to, wire.encode(msg))
-        if out.broadcast is not None:
-            self.transport.broadcast(self.transport.peers, wire.encode(out.broadcast))
+    def perform(self, out: Output) -> None:
+        self.perform_all([out])
+
+    def perform_all(self, outs: list[Output | None]) -> None:
+        """The outputs of one batch of frames, in order: every Raft Ready made durable
+        with one fsync before any message leaves (etcd's batching of Readys); then
+        events, unicasts, and the last CBBA table only -- a robot's table is its
+        whole state, so a later one carries everything an earlier one did."""
+        done = [out for out in outs if out is not None]
+        readies = [ready for out in done for ready in out.persist]
+        if readies:
+            self.wal.save_all(readies)
+        table = None
+        for out in done:
+            for event in out.events:
+                self.record(event.pop("event"), **event)
+            for to, msg in out.sends:
+                self.transport.send(to, wire.encode(msg))
+            table = out.broadcast if out.broadcast is not None else table
+        if table is not None:
+            self.transport.broadcast(self.transport.peers, wire.encode(table))
 
     def record(self, event: str, **fields: Any) -> None:
         line = {"t": round(time.time() - self.epoch, 6), "robot": self.id, "event": event, **fields}

@@ -52,7 +52,7 @@ from typing import BinaryIO
 
 from consensus.errors import MalformedMessage, UsageError
 from consensus.raft_messages import Entry, Snapshot
-from consensus.raft_types import HardState, PersistentState
+from consensus.raft_types import HardState, PersistentState, Ready
 from netsim.storage import Record, StoredLog, batch
 from swarm import wire
 
@@ -115,6 +115,22 @@ class WriteAheadLog:
             self._rotate(writer, records)
         elif records:
             self._append(writer, records)
+
+    def save_all(self, readies: Sequence[Ready]) -> None:
+        """Persist several Readys (in order) as one batch with one fsync; a Ready
+        with a snapshot goes through ``save`` (it rewrites the file)."""
+        if any(r.snapshot is not None for r in readies):
+            for r in readies:
+                self.save(r.hard_state, r.entries, r.snapshot)
+            return
+        log, records = self._log.copy(), []
+        for r in readies:
+            more = batch(log, r.hard_state, r.entries, None)
+            for record in more:
+                log.apply(record)
+            records += more
+        if records:
+            self._append(self._writable(), records)
 
     def load(self) -> PersistentState:
         """Replay the file from disk: the state the next ``RaftNode(restore=...)`` takes."""

@@ -510,3 +510,27 @@ def test_a_compacted_raft_node_restarts_from_snapshot_and_later_entries(tmp_path
     again = RaftNode("r1", ["r1"], [], np.random.default_rng(2), restore=restored)
     assert again.snapshot == node.snapshot and again.log == node.log
     assert again.commit_index == node.commit_index
+
+
+def test_save_all_is_the_saves_in_order_with_one_fsync(tmp_path: Path, monkeypatch) -> None:
+    readies = [
+        Ready(hard_state=HardState(1, "r1", 0), entries=entries(1, [1, 1, 1, 1])),
+        Ready(hard_state=HardState(2, None, 0), entries=entries(3, [2])),  # overwrites 3, 4
+        Ready(entries=entries(4, [2, 2])),
+    ]
+    with WriteAheadLog.open(tmp_path / "one-by-one") as wal:
+        for r in readies:
+            wal.save(r.hard_state, r.entries, r.snapshot)
+        expected = wal.load()
+    syncs: list[int] = []
+    real_fsync = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (syncs.append(fd), real_fsync(fd)))
+    with WriteAheadLog.open(tmp_path / "batched") as wal:
+        syncs.clear()
+        wal.save_all(readies)
+        assert len(syncs) == 1
+        assert wal.load() == expected == PersistentState(
+            HardState(2, None, 0), entries(1, [1, 1]) + entries(3, [2, 2, 2]), None
+        )
+    with WriteAheadLog.open(tmp_path / "batched") as wal:
+        assert wal.load() == expected
