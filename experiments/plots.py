@@ -19,8 +19,9 @@ allocators' star does not depend on it, so they are shown once, at the
 reference topology).  Every other grid dimension is held at a reference value,
 named in the title: the smallest robots, loss and latency, the first topology
 in the file (``full`` if present), the fault schedule ``none`` if present.
-Seeds are aggregated: the mean, with a 95 % confidence interval from
-Student's t (no bar for a single seed).  Convergence plots use
+Live rows (``mode`` = live) measure time in wall-clock seconds since the
+run's epoch; the labels say so.  Seeds are aggregated: the mean, with a 95 %
+confidence interval from Student's t (no bar for a single seed).  Convergence plots use
 converged runs only, and the legend says how many runs did not converge.
 """
 
@@ -234,7 +235,7 @@ def _line_figure(figure: Figure, rows: Sequence[Row], out: Path) -> Path | None:
     ax.set_xlabel(
         UNITS.get(figure.x, figure.x) + (", log scale" if ax.get_xscale() == "log" else "")
     )
-    ax.set_ylabel(figure.ylabel)
+    ax.set_ylabel(clock(rows, figure.ylabel))
     ax.set_title(f"{caption}; mean of seeds, 95 % CI", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
@@ -278,7 +279,7 @@ def _completions(rows: Sequence[Row], out: Path) -> Path | None:
             if runs:
                 _completion_curve(ax, grid, runs, algorithm, colours[algorithm])
         ax.set_title(f"faults: {faults}", fontsize=9)
-        ax.set_xlabel("virtual time (s)")
+        ax.set_xlabel(clock(rows, "virtual time (s)"))
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("tasks completed (count)")
     axes[0][-1].legend(fontsize=7, loc="upper left")
@@ -331,6 +332,14 @@ def _availability(rows: Sequence[Row], out: Path) -> Path | None:
     ax.set_title(f"{caption}; mean of seeds, 95 % CI", fontsize=9)
     ax.legend(fontsize=8)
     return _save(fig, out / name)
+
+
+def clock(rows: Sequence[Row], label: str) -> str:
+    """Live rows measure wall-clock seconds since the run's epoch, not virtual ones."""
+    live = {r.get("mode") == "live" for r in rows}
+    if live == {True}:
+        return label.replace("virtual", "wall-clock")
+    return label.replace("virtual", "virtual (sim) / wall-clock (live)") if True in live else label
 
 
 def _save(fig: Any, path: Path) -> Path:

@@ -1,4 +1,4 @@
-"""``swarm experiment CONFIG.toml``: a grid of simulated runs, one CSV row per run.
+"""``swarm experiment CONFIG.toml``: a grid of runs (simulated or live), one CSV row per run.
 
 Theory of operation
 -------------------
@@ -19,8 +19,15 @@ defined for this run": ``rounds`` for CBBA (asynchronous: no rounds; for a
 central allocator it counts allocator runs), ``claim_*`` outside ledger runs,
 ``optimal_ratio`` above 10 tasks.
 
-``--mode live`` is refused: running the grid against the live runtime (a
-central allocator process, metrics from live traces) is not built yet.
+``--mode live`` runs each trial against the live runtime instead
+(``experiments.live_trial``: real processes on loopback, the same columns from
+the live traces), one at a time -- a live run needs the machine's cores to
+itself, so ``--workers`` is ignored -- each bounded by the horizon.  Its merged
+traces go to ``OUT/NAME-traces/`` (``swarm check`` reads them).  The ``mode``
+column says which runtime wrote a row; it is part of the scenario hash, so
+live and simulated rows never stand in for each other when resuming.  Live
+rows leave ``bytes`` and ``distance_m`` empty (not measured live) and fill
+``start_delay_s`` (how long their processes were given to start).
 """
 
 from __future__ import annotations
@@ -34,11 +41,13 @@ import sys
 import time
 from collections.abc import Callable, Generator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from functools import partial
 from pathlib import Path
 from typing import Any, TextIO
 
 from consensus.errors import UsageError
 from experiments.grid import REPO, Experiment, load_experiment, trials
+from experiments.live_trial import check_live, run_live_trial
 from experiments.trial import Trial, run_trial, scenario_hash
 
 CONTRACT = (
@@ -46,14 +55,15 @@ CONTRACT = (
     "converged_s rounds messages bytes tasks_completed violations wall_s commit"
 ).split()
 EXTRA = (
-    "experiment faults scenario_hash until_s bundle_limit optimal_ratio best_central "
+    "mode experiment faults scenario_hash until_s bundle_limit optimal_ratio best_central "
     "settle_s "
     "best_central_algorithm delivered dropped conflicts live realised_score makespan_s "
     "distance_m deadline_misses availability assign_p50_s assign_p95_s claim_p50_s "
-    "claim_p95_s events violation completion_times"
+    "claim_p95_s events violation completion_times start_delay_s"
 ).split()
 COLUMNS = tuple(CONTRACT + EXTRA)
 KEY = ("algorithm", "seed", "scenario_hash")
+MODES = ("sim", "live")
 
 
 # -- the CSV ------------------------------------------------------------------------------
@@ -128,9 +138,15 @@ def commit() -> str:
 
 # -- running ------------------------------------------------------------------------------
 def row_of(
-    trial: Trial, metrics: Mapping[str, Any], experiment: str, sha: str, digest: str
+    trial: Trial,
+    metrics: Mapping[str, Any],
+    experiment: str,
+    sha: str,
+    digest: str,
+    mode: str = "sim",
 ) -> dict[str, Any]:
     return {
+        "mode": mode,
         "experiment": experiment,
         "algorithm": trial.algorithm,
         "robots": trial.robots,
@@ -159,11 +175,17 @@ def run_experiment(
     workers: int | None = None,
     progress: bool = True,
     on_row: Callable[[Mapping[str, Any]], None] | None = None,
+    mode: str = "sim",
 ) -> dict[str, Any]:
     """Run every trial not yet in ``OUT/NAME.csv``; return a summary."""
+    if mode not in MODES:
+        raise UsageError(f"--mode: expected one of {', '.join(MODES)}, got {mode!r}")
+    if mode == "live":
+        for trial in trials(exp):
+            check_live(trial)  # refuse the whole grid before starting anything
     results = Results(out / f"{exp.name}.csv")
     sha = commit()
-    grid = [(trial, scenario_hash(trial)) for trial in trials(exp)]
+    grid = [(trial, scenario_hash(trial, mode)) for trial in trials(exp)]
     todo = [(t, d) for t, d in grid if (t.algorithm, str(t.seed), d) not in results.done]
     summary: dict[str, Any] = {
         "csv": str(results.path),
@@ -173,15 +195,19 @@ def run_experiment(
         "failed": [],
         "interrupted": False,
     }
-    workers = max(1, workers or os.cpu_count() or 1)
-    runs = _execute(todo, workers)
+    if mode == "live":
+        attempt: Callable[[Trial], Any] = partial(_attempt, live=out / f"{exp.name}-traces")
+        workers = 1
+    else:
+        attempt, workers = _attempt, max(1, workers or os.cpu_count() or 1)
+    runs = _execute(todo, workers, attempt)
     try:
         with _progress(progress, exp.name, len(todo)) as advance:
             for trial, digest, metrics, error in runs:
                 if error is not None:
                     summary["failed"].append(f"{_describe(trial)}: {error}")
                 else:
-                    row = row_of(trial, metrics, exp.name, sha, digest)
+                    row = row_of(trial, metrics, exp.name, sha, digest, mode)
                     results.write(row)
                     summary["written"] += 1
                     if on_row is not None:
@@ -196,12 +222,12 @@ def run_experiment(
 
 
 def _execute(
-    todo: Sequence[tuple[Trial, str]], workers: int
+    todo: Sequence[tuple[Trial, str]], workers: int, attempt: Callable[[Trial], Any] | None = None
 ) -> Generator[tuple[Trial, str, Any, str | None], None, None]:
     """Yield each trial's metrics (or error) as it finishes."""
     if workers == 1 or len(todo) <= 1:
         for trial, digest in todo:
-            yield (trial, digest, *_attempt(trial))
+            yield (trial, digest, *(attempt or _attempt)(trial))
         return
     pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), initializer=_quiet_worker)
     pending: dict[Future[Any], tuple[Trial, str]] = {
@@ -226,9 +252,10 @@ def _order(trial: Trial) -> tuple[Any, ...]:
     return (trial.algorithm, trial.robots, trial.seed)
 
 
-def _attempt(trial: Trial) -> tuple[dict[str, Any] | None, str | None]:
+def _attempt(trial: Trial, live: Path | None = None) -> tuple[dict[str, Any] | None, str | None]:
+    """One trial's metrics (simulated; live when given its traces directory) or its error."""
     try:
-        return run_trial(trial), None
+        return (run_trial(trial) if live is None else run_live_trial(trial, live)), None
     except UsageError as exc:
         return None, str(exc)
     except Exception as exc:  # noqa: BLE001 -- a bug in one run must not lose the others
@@ -281,10 +308,12 @@ class _progress:
 # -- the command line -----------------------------------------------------------------------
 def register(subparsers: Any) -> None:
     """Add ``experiment`` and ``plot`` to the ``swarm`` command's subparsers."""
-    exp = subparsers.add_parser("experiment", help="run a grid of simulated runs into a CSV")
+    exp = subparsers.add_parser("experiment", help="run a grid of runs (sim or live) into a CSV")
     exp.add_argument("config", help="experiment TOML ([experiment], [grid], [faults.NAME])")
-    exp.add_argument("--mode", choices=("sim", "live"), default="sim")
-    exp.add_argument("--workers", type=int, default=None, help="default: the machine's cores")
+    exp.add_argument("--mode", choices=MODES, default="sim", help="live: real processes")
+    exp.add_argument(
+        "--workers", type=int, default=None, help="default: the machine's cores (live: 1)"
+    )
     exp.add_argument("--out", default="results", help="directory of NAME.csv (default: results)")
     exp.add_argument("--quiet", action="store_true", help="no progress bar")
     exp.set_defaults(handler=experiment_command)
@@ -295,16 +324,15 @@ def register(subparsers: Any) -> None:
 
 
 def experiment_command(args: argparse.Namespace) -> int:
-    if args.mode == "live":
-        raise UsageError(
-            "--mode live: the live runtime is not built yet for experiments (no central "
-            "allocator process, no live metrics); run the grid with --mode sim"
-        )
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers: expected a positive count, got {args.workers}")
     exp = load_experiment(args.config)
+    if args.mode == "live" and (args.workers or 1) > 1:
+        print(f"--mode live: runs one trial at a time; --workers {args.workers} ignored")
     began = time.perf_counter()
-    summary = run_experiment(exp, Path(args.out), workers=args.workers, progress=not args.quiet)
+    summary = run_experiment(
+        exp, Path(args.out), workers=args.workers, progress=not args.quiet, mode=args.mode
+    )
     print(
         f"{exp.name}: {summary['written']} rows written, {summary['skipped']} already in "
         f"{summary['csv']}, {len(summary['failed'])} failed, {time.perf_counter() - began:.1f} s"

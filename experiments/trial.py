@@ -311,11 +311,7 @@ def _metrics(
         converged = central_agrees(sim)
     score = result.allocation.score if result is not None else None
     return {
-        "score": score,
-        "score_ratio": _ratio(score, refs.best_central),
-        "optimal_ratio": _ratio(score, refs.optimal),
-        "best_central": refs.best_central,
-        "best_central_algorithm": refs.best_algorithm,
+        **score_columns(score, refs),
         "converged": converged,
         "converged_s": result.converged_at_s if converged else None,
         "settle_s": _settle(sim, result) if converged else None,
@@ -375,7 +371,18 @@ def _settle(sim: Simulator, result: Any) -> float:
     return max(0.0, float(result.converged_at_s) - last)
 
 
-def _ratio(score: float | None, reference: float | None) -> float | None:
+def score_columns(score: float | None, refs: References) -> dict[str, Any]:
+    """The score, its ratios to the references, and the references themselves."""
+    return {
+        "score": score,
+        "score_ratio": ratio(score, refs.best_central),
+        "optimal_ratio": ratio(score, refs.optimal),
+        "best_central": refs.best_central,
+        "best_central_algorithm": refs.best_algorithm,
+    }
+
+
+def ratio(score: float | None, reference: float | None) -> float | None:
     if score is None or reference is None or reference <= 0:
         return None
     return score / reference
@@ -386,8 +393,9 @@ def _times(times: Sequence[float]) -> str:
 
 
 # -- identity -------------------------------------------------------------------------------
-def scenario_hash(trial: Trial) -> str:
-    """A digest of everything the run's world depends on (not the algorithm)."""
+def scenario_hash(trial: Trial, mode: str = "sim") -> str:
+    """A digest of everything the run's world depends on (not the algorithm), and of
+    the runtime when it is not the simulator (sim digests stay what they were)."""
     base = base_scenario(trial.scenario)
     fleet = scaled_fleet(base, trial.robots, trial.tasks, trial.seed)
     world = {
@@ -401,6 +409,8 @@ def scenario_hash(trial: Trial) -> str:
         "bundle_limit": trial.bundle_limit,
         "seed": trial.seed,
     }
+    if mode != "sim":
+        world["mode"] = mode
     text = json.dumps(world, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 

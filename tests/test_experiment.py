@@ -1,4 +1,4 @@
-"""Experiments (issue 6, simulator half): the central allocator, the grid runner, the plots.
+"""Experiments (issue 6): the central allocator, the grid runner, the plots.
 
 * The central allocator in the simulator: with a perfect network it ends
   holding exactly the offline ``sga`` plan; crashed, it assigns nothing more
@@ -11,6 +11,11 @@
   writes the promised columns; a rerun adds nothing; an interrupted run keeps
   its finished rows, a torn last line is cut off, and a rerun completes the grid.
 * ``swarm plot`` writes valid PNG files and says which figures it skipped.
+* The live half without processes: ``--mode live`` refuses, before running
+  anything, what the live runtime cannot run; the scenario it writes is the
+  simulated fleet; the live metrics read assignments, completions, counters
+  and overlapping executions from a trace; its score drops what breaks a window.
+  (The live processes themselves: ``tests/test_experiment_live.py``, slow.)
 
 No timing thresholds: only virtual time and counts are asserted.
 """
@@ -32,13 +37,24 @@ from experiments import baselines
 from experiments.central import central_agrees, central_cores, star_graph, with_central
 from experiments.execution import Watcher
 from experiments.grid import load_experiment
+from experiments.live_trial import feasible_paths, feasible_score, metrics, scenario_text
 from experiments.plots import plot_results
+from experiments.results import scaling_commentary, verdict
 from experiments.runner import CONTRACT, experiment_command, run_experiment
-from experiments.trial import Trial, base_scenario, resolve_faults, run_trial, scaled_fleet
+from experiments.trial import (
+    Trial,
+    base_scenario,
+    link_model,
+    references,
+    resolve_faults,
+    run_trial,
+    scaled_fleet,
+)
 from netsim.faults import FaultSchedule
 from netsim.links import LinkModel
 from netsim.sim import SimConfig, Simulator
 from swarm import wire
+from swarm.scenario import loads
 
 REPO = Path(__file__).resolve().parents[1]
 WAREHOUSE = str(REPO / "experiments" / "scenarios" / "warehouse.toml")
@@ -281,10 +297,22 @@ def test_interrupted_run_keeps_finished_rows_and_resumes(tmp_path, workers):
     assert len(table) == TINY_RUNS == len(set(keys))
 
 
-def test_live_mode_is_refused(tmp_path):
-    args = argparse.Namespace(config=str(tmp_path / "x.toml"), mode="live", workers=None)
-    with pytest.raises(UsageError, match="live runtime is not built yet"):
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        (('topology = ["full"]', 'topology = ["ring"]'), "grid.topology"),
+        (('kind = "crash"', 'kind = "pause"'), "faults.crash_robot[0].kind"),
+    ],
+)
+def test_live_mode_refuses_what_the_runtime_cannot_run(tmp_path, change, field):
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY.replace(*change), encoding="utf-8")
+    args = argparse.Namespace(
+        config=str(config), mode="live", workers=None, out=str(tmp_path), quiet=True
+    )
+    with pytest.raises(UsageError, match=re.escape(field)):
         experiment_command(args)
+    assert not (tmp_path / "tiny.csv").exists(), "refused before anything ran"
 
 
 @pytest.mark.parametrize(
@@ -334,7 +362,9 @@ def test_scaled_fleet_keeps_kinds_and_varies_with_the_seed():
     one, two = scaled_fleet(base, 12, 40, 1), scaled_fleet(base, 12, 40, 2)
     assert [r.id for r in one.robots][:5] == [r.id for r in base.robots]
     assert one.robots[7].skills == base.robots[2].skills and one.robots[7].id.endswith("~1")
-    assert [t.skill for t in one.tasks] == [base.tasks[j % 15].skill for j in range(40)]
+    assert [t.skill for t in one.tasks] == [
+        base.tasks[j % len(base.tasks)].skill for j in range(40)
+    ]
     assert not np.allclose(one.robot_task_distance, two.robot_task_distance)
 
 
@@ -345,3 +375,106 @@ def test_a_trial_is_a_function_of_its_inputs(algorithm):
     first, second = run_trial(trial), run_trial(trial)
     first.pop("wall_s"), second.pop("wall_s")
     assert first == second
+
+
+# -- the live half, without processes: the scenario it writes, the metrics it reads ----------
+def live_trial(algorithm: str = "sga", robots: int = 3, tasks: int = 4) -> Trial:
+    return Trial(WAREHOUSE, algorithm, robots, tasks, "full", 0.1, 20.0, "none", (), 5, 30.0, 2)
+
+
+def test_live_scenario_text_is_the_simulated_fleet():
+    trial = live_trial(robots=7, tasks=20)
+    base = base_scenario(WAREHOUSE)
+    scenario = loads(scenario_text(base, scaled_fleet(base, 7, 20, 5), trial))
+    fleet = scaled_fleet(base, 7, 20, 5)
+    assert (scenario.robots, scenario.tasks) == (fleet.robots, fleet.tasks)
+    assert scenario.network.link == link_model(base, trial)
+    assert (scenario.duration_s, scenario.bundle_limit) == (30.0, 2)
+
+
+def at(t: float, robot: str, event: str, **fields) -> dict:
+    return {"t": t, "robot": robot, "event": event, **fields}
+
+
+def test_live_metrics_read_assignments_completions_and_overlaps():
+    trial = live_trial()
+    base = base_scenario(WAREHOUSE)
+    fleet = scaled_fleet(base, 3, 4, 5)
+    refs = references(WAREHOUSE, 3, 4, 5, 2)
+    first, r0, r1 = fleet.tasks[0], fleet.robots[0].id, fleet.robots[1].id
+    capable = [r.id for r in fleet.robots if first.skill in r.skills]
+    assert len(capable) >= 2, "the warehouse's first task has two capable robots"
+    events = [
+        at(first.arrival + 0.25, capable[0], "central_path", path=[first.id]),
+        at(first.arrival + 0.3, capable[0], "task_started", task=first.id, token=1),
+        at(first.arrival + 9.0, capable[0], "task_completed", task=first.id, token=1),
+    ]
+    statuses = {r0: {"counts": {"sent": 5, "dropped:loss": 1}}, r1: {"counts": {"sent": 2}}}
+    row = metrics(events, fleet, refs, trial, [], statuses)
+    assert row["tasks_completed"] == 1 and row["violations"] == 0
+    assert row["assign_p50_s"] == pytest.approx(0.25)
+    assert (row["messages"], row["dropped"]) == (7, 1)
+    assert row["score"] > 0 and row["rounds"] == 0
+    assert row["converged"] is (refs.allocatable <= {0})
+    overlap = [*events, at(first.arrival + 1.0, capable[1], "task_started", task=first.id, token=2)]
+    assert (
+        metrics(sorted(overlap, key=lambda e: e["t"]), fleet, refs, trial, [], statuses)[
+            "violations"
+        ]
+        == 1
+    )
+
+
+def test_live_score_drops_what_breaks_a_window():
+    def task(name: str, x: float) -> Task:
+        window = {"earliest": 0.0, "latest": 5.0, "duration": 0.0, "discount": 0.0}
+        return Task(id=name, position=(x, 0.0), skill="s", value=10.0, **window)
+
+    robot = Robot(id="r", position=(0.0, 0.0), speed=1.0, skills=frozenset({"s"}))
+    fleet = Fleet((robot,), (task("near", 1.0), task("far", 100.0)))
+    assert feasible_paths(fleet, [[1, 0]]) == [[0]]
+    assert feasible_score(fleet, [[1, 0]]) == pytest.approx(10.0)
+
+
+# -- docs/results.md: the words follow the numbers ------------------------------------------
+def scaling_rows(cbba_ratio: dict[int, float], cbba_messages: float) -> list[dict]:
+    def row(algorithm: str, robots: int, ratio: float, messages: float) -> dict:
+        return {
+            "algorithm": algorithm,
+            "robots": robots,
+            "score_ratio": ratio,
+            "messages": messages * robots,
+            "converged_s": 10.0 + robots,
+        }
+
+    return [
+        *(row("cbba", n, r, cbba_messages) for n, r in cbba_ratio.items()),
+        *(row("sga", n, 1.0, 10.0) for n in cbba_ratio),
+    ]
+
+
+@pytest.mark.parametrize(
+    "ratios, messages, words",
+    [
+        ({5: 0.9, 10: 1.1}, 100.0, ["is lower than sga's", "is higher than sga's", "more than"]),
+        ({5: 1.2, 10: 0.8}, 1.0, ["is higher than sga's", "is lower than sga's", "fewer than"]),
+        ({5: 1.0, 10: 1.0}, 10.0, ["about the same as sga's", "about the same as sga's", "about"]),
+    ],
+)
+def test_results_commentary_follows_the_numbers(ratios, messages, words):
+    lines = scaling_commentary(scaling_rows(ratios, messages))
+    assert words[0] in lines[0] and words[1] in lines[1], lines
+    assert words[2] in lines[2] and "longer than at 5 robots" in lines[3], lines
+
+
+@pytest.mark.parametrize(
+    "mine, theirs, better, expected",
+    [
+        (2.0, 1.0, "higher", "swarm wins"),
+        (2.0, 1.0, "lower", "swarm loses"),
+        (1.0, 2.0, "lower", "swarm wins"),
+        (1.0, 1.001, "higher", "tie"),
+    ],
+)
+def test_verdicts_pick_the_winner_from_the_values(mine, theirs, better, expected):
+    assert verdict(mine, theirs, better) == expected

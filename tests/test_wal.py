@@ -529,8 +529,12 @@ def test_save_all_is_the_saves_in_order_with_one_fsync(tmp_path: Path, monkeypat
         syncs.clear()
         wal.save_all(readies)
         assert len(syncs) == 1
-        assert wal.load() == expected == PersistentState(
-            HardState(2, None, 0), entries(1, [1, 1]) + entries(3, [2, 2, 2]), None
+        assert (
+            wal.load()
+            == expected
+            == PersistentState(
+                HardState(2, None, 0), entries(1, [1, 1]) + entries(3, [2, 2, 2]), None
+            )
         )
     with WriteAheadLog.open(tmp_path / "batched") as wal:
         assert wal.load() == expected
