@@ -35,11 +35,11 @@ from consensus.errors import UsageError
 from consensus.fleet import Fleet, Robot, Task
 from experiments import baselines
 from experiments.central import central_agrees, central_cores, star_graph, with_central
+from experiments.commentary import scaling_commentary, verdict
 from experiments.execution import Watcher
 from experiments.grid import load_experiment
 from experiments.live_trial import feasible_paths, feasible_score, metrics, scenario_text
 from experiments.plots import plot_results
-from experiments.results import scaling_commentary, verdict
 from experiments.runner import CONTRACT, experiment_command, run_experiment
 from experiments.trial import (
     Trial,
