@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from collections.abc import Sequence
 from importlib import resources
@@ -260,6 +261,8 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
             f"swarm run: '{scenario.name}': {len(scenario.robots)} robot processes over ZeroMQ "
             f"on loopback and the pymunk floor for {duration:g} s."
         )
+    for sig in (signal.SIGINT, signal.SIGTERM):  # also when started with SIGINT ignored (&)
+        signal.signal(sig, _interrupted)
     summary = launch(
         scenario,
         text,
@@ -286,6 +289,11 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
         print("swarm run: interrupted; every process it started is stopped", file=sys.stderr)
         return EXIT_INTERRUPTED
     return 0 if summary["violations"] == 0 else 1
+
+
+def _interrupted(signum: int, frame: Any) -> None:
+    """Ctrl-C or SIGTERM on the launcher: stop the swarm the way Ctrl-C does."""
+    raise KeyboardInterrupt
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -270,7 +270,8 @@ def children_of(pid: int) -> list[int]:
     return [int(p) for p in path.read_text().split()] if path.exists() else []
 
 
-def test_ctrl_c_on_swarm_run_stops_every_process_it_started(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_ctrl_c_on_swarm_run_stops_every_process_it_started(tmp_path, sig):
     home = tmp_path / "home"
     env = {**os.environ, "SWARM_HOME": str(home)}
     trace = tmp_path / "t.jsonl"
@@ -289,7 +290,7 @@ def test_ctrl_c_on_swarm_run_stops_every_process_it_started(tmp_path):
         assert until(all_up, 40), "the swarm came up"
         children = children_of(launcher.pid)
         assert len(children) == 6, "five robots and the floor"
-        launcher.send_signal(signal.SIGINT)
+        launcher.send_signal(sig)
         out, _ = launcher.communicate(timeout=30)
     finally:
         if launcher.poll() is None:
