@@ -24,9 +24,11 @@ its task's duration, as ``consensus.robot`` does with ``drive=False``, so both
 pay the same execution model.  Faults: ``crash`` only, delivered by SIGKILL to
 the process's PID at ``at`` seconds after the epoch, and recorded as
 ``robot_crashed`` in ``trace/faults.jsonl`` (a crashed robot's executions end
-there, for the checker).  Other kinds (restart, partition, ...) are refused:
-a restarted agent binds a new port its peers never learn.  Topology: ``full``
-only (the live agents talk to every peer; the baseline is a star either way).
+there, for the checker).  Other kinds (restart, partition, ...) are refused
+here, though ``swarm run`` plays them from a scenario (``swarm.live_faults``):
+routing a grid's schedule through it is not built yet.  Topology: the trial's
+(the swarm's agents gossip CBBA tables to their graph neighbours only, as in
+the simulator; the central baseline is a star either way).
 
 A run counts if every process it did not crash wrote its final trace line
 (``applied_log``); one SIGTERMed later, while its interpreter was still
@@ -94,17 +96,16 @@ EXIT_S = 5.0
 # -- checking and building ----------------------------------------------------------------
 def check_live(trial: Trial) -> None:
     """Refuse, with one sentence, what the live runtime cannot run."""
-    if trial.topology != "full":
-        raise UsageError(
-            f"grid.topology: --mode live runs a full mesh only (live agents talk to every "
-            f"peer), got {trial.topology!r}"
-        )
     for n, entry in enumerate(trial.schedule):
         if entry.get("kind") not in LIVE_FAULTS:
             raise UsageError(
                 f"faults.{trial.faults}[{n}].kind: --mode live supports {', '.join(LIVE_FAULTS)} "
-                f"(a restarted agent binds a port its peers never learn), got {entry.get('kind')!r}"
+                f"(other kinds run under swarm run, not yet here), got {entry.get('kind')!r}"
             )
+
+
+def _range(base: Scenario, trial: Trial) -> float | None:
+    return trial.range_m if trial.range_m is not None else base.network.range_m
 
 
 def scenario_text(base: Scenario, fleet: Fleet, trial: Trial) -> str:
@@ -120,7 +121,8 @@ def scenario_text(base: Scenario, fleet: Fleet, trial: Trial) -> str:
         f"size = {_toml(list(base.world.size))}",
         f"robot_radius = {_toml(base.world.robot_radius)}",
         "[network]",
-        'topology = "full"',
+        f"topology = {_toml(trial.topology)}",
+        *([f"range_m = {_toml(range_m)}"] if (range_m := _range(base, trial)) is not None else []),
         *(f"{k} = {_toml(v)}" for k, v in link_model(base, trial).to_config().items()),
     ]
     for r in fleet.robots:

@@ -73,6 +73,10 @@ class Agent:
         self.fleet = with_slots(self._fleet(), int(self.config.get("submit_slots", 0)))
         self.inbox_seen: set[str] = set()
         self.index = self.fleet.robot_index[robot_id]
+        graph, ids = self.scenario.graph(), [r.id for r in self.scenario.robots]
+        self.neighbours = [ids[n] for n in sorted(graph[self.index])]
+        """CBBA tables go to the scenario topology's neighbours only, as in the
+        simulator; Raft and other unicasts reach any robot directly."""
         self.epoch, self.stop = float(self.config["epoch"]), False
         self.clock = Clock()
         self.net_version: Any = None
@@ -262,7 +266,7 @@ class Agent:
                 self.transport.send(to, wire.encode(msg))
             table = out.broadcast if out.broadcast is not None else table
         if table is not None:
-            self.transport.broadcast(self.transport.peers, wire.encode(table))
+            self.transport.broadcast(self.neighbours, wire.encode(table))
 
     def record(self, event: str, **fields: Any) -> None:
         line = {"t": round(time.time() - self.epoch, 6), "robot": self.id, "event": event, **fields}

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import re
 from pathlib import Path
 from types import SimpleNamespace
@@ -47,6 +48,7 @@ from experiments.trial import (
     link_model,
     references,
     resolve_faults,
+    robot_graph,
     run_trial,
     scaled_fleet,
 )
@@ -300,7 +302,6 @@ def test_interrupted_run_keeps_finished_rows_and_resumes(tmp_path, workers):
 @pytest.mark.parametrize(
     "change, field",
     [
-        (('topology = ["full"]', 'topology = ["ring"]'), "grid.topology"),
         (('kind = "crash"', 'kind = "pause"'), "faults.crash_robot[0].kind"),
     ],
 )
@@ -390,6 +391,15 @@ def test_live_scenario_text_is_the_simulated_fleet():
     assert (scenario.robots, scenario.tasks) == (fleet.robots, fleet.tasks)
     assert scenario.network.link == link_model(base, trial)
     assert (scenario.duration_s, scenario.bundle_limit) == (30.0, 2)
+
+
+@pytest.mark.parametrize("topology", ["ring", "line", "grid", "range", "full"])
+def test_live_scenario_text_keeps_the_trials_topology(topology):
+    base = base_scenario(WAREHOUSE)
+    fleet = scaled_fleet(base, 7, 20, 5)
+    trial = dataclasses.replace(live_trial(robots=7, tasks=20), topology=topology, range_m=15.0)
+    scenario = loads(scenario_text(base, fleet, trial))
+    assert sorted(scenario.graph().edges) == sorted(robot_graph(fleet, trial, base).edges)
 
 
 def at(t: float, robot: str, event: str, **fields) -> dict:
