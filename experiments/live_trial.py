@@ -21,12 +21,16 @@ endpoint by the epoch (a loaded machine), the attempt is stopped there, before
 any task arrives, and the run starts again with twice the start delay
 (``START_ATTEMPTS``).  Both execute without the floor (no pymunk world process): a robot's work is
 its task's duration, as ``consensus.robot`` does with ``drive=False``, so both
-pay the same execution model.  Faults: ``crash`` only, delivered by SIGKILL to
-the process's PID at ``at`` seconds after the epoch, and recorded as
-``robot_crashed`` in ``trace/faults.jsonl`` (a crashed robot's executions end
-there, for the checker).  Other kinds (restart, partition, ...) are refused
-here, though ``swarm run`` plays them from a scenario (``swarm.live_faults``):
-routing a grid's schedule through it is not built yet.  Topology: the trial's
+pay the same execution model.  Faults: the crash of ``@allocator`` -- the
+only fault it may name live -- is found when it fires (the central process,
+or the ledger's Raft leader at that moment), delivered by SIGKILL to its PID at
+``at`` seconds after the epoch and recorded as ``robot_crashed`` in
+``trace/faults.jsonl`` (a crashed process's executions end there, for the
+checker).  Every other fault of the grid's
+schedule (crash, restart, pause and resume of a robot, partitions, flaps, loss
+bursts, clock skew) is written into the run's scenario, ``@robot`` resolved,
+and played by the launcher as ``swarm run`` plays it (``swarm.live_faults``);
+a restarted process rebinds its published endpoint.  Topology: the trial's
 (the swarm's agents gossip CBBA tables to their graph neighbours only, as in
 the simulator; the central baseline is a star either way).
 
@@ -74,6 +78,7 @@ from experiments.trial import (
     base_scenario,
     link_model,
     references,
+    robot_index,
     scaled_fleet,
     score_columns,
 )
@@ -82,7 +87,7 @@ from swarm.central_agent import MIN_WORK_S, CentralLaunch
 from swarm.launch import Launch
 from swarm.scenario import Scenario, loads
 
-LIVE_FAULTS = ("crash",)
+ALLOCATOR = "@allocator"
 START_S_PER_PROCESS = 1.2
 """Seconds of one core one process needs to start (imports, with margin): the first
 start delay.  ``start_delay_s`` in the row is the one the run used."""
@@ -97,11 +102,25 @@ EXIT_S = 5.0
 def check_live(trial: Trial) -> None:
     """Refuse, with one sentence, what the live runtime cannot run."""
     for n, entry in enumerate(trial.schedule):
-        if entry.get("kind") not in LIVE_FAULTS:
+        if entry.get("robot") == ALLOCATOR and entry.get("kind") != "crash":
             raise UsageError(
-                f"faults.{trial.faults}[{n}].kind: --mode live supports {', '.join(LIVE_FAULTS)} "
-                f"(other kinds run under swarm run, not yet here), got {entry.get('kind')!r}"
+                f"faults.{trial.faults}[{n}].kind: live, {ALLOCATOR} can only be crashed (it is "
+                f"found when the fault fires), got {entry.get('kind')!r}"
             )
+
+
+def scheduled_faults(trial: Trial, ids: Sequence[str]) -> list[dict[str, Any]]:
+    """The trial's faults the launcher plays from the scenario (``swarm.live_faults``):
+    every one but the crash of ``@allocator``, with ``@robot[:k]`` resolved to an id."""
+    out = []
+    for n, entry in enumerate(trial.schedule):
+        target = entry.get("robot")
+        if target == ALLOCATOR:
+            continue  # Crashes finds the allocator (the leader, or central) when it fires
+        if isinstance(target, str) and target.startswith("@robot"):
+            entry = {**entry, "robot": ids[robot_index(target, len(ids), n)]}
+        out.append(dict(entry))
+    return out
 
 
 def _range(base: Scenario, trial: Trial) -> float | None:
@@ -136,6 +155,8 @@ def scenario_text(base: Scenario, fleet: Fleet, trial: Trial) -> str:
         lines += [f"discount = {_toml(t.discount)}", f"window = {_toml([t.earliest, t.latest])}"]
         lines += [f"duration = {_toml(t.duration)}", f"payload = {_toml(t.payload)}"]
         lines += [f"priority = {t.priority}", f"arrival_s = {_toml(t.arrival)}"]
+    for fault in scheduled_faults(trial, [r.id for r in fleet.robots]):
+        lines += ["[[faults]]", *(f"{k} = {_toml(v)}" for k, v in fault.items())]
     return "\n".join(lines) + "\n"
 
 
@@ -166,7 +187,8 @@ class Crashes:
 
     def __init__(self, trial: Trial, run: Launch, ids: Sequence[str]) -> None:
         self.trial, self.run, self.ids = trial, run, list(ids)
-        self.pending = sorted(trial.schedule, key=lambda e: float(e["at"]))
+        allocator = [e for e in trial.schedule if e.get("robot") == ALLOCATOR]
+        self.pending = sorted(allocator, key=lambda e: float(e["at"]))
         self.crashed: list[str] = []
         self.ready = False
         self.log = run.run / "trace" / "faults.jsonl"
@@ -237,10 +259,11 @@ def run_live_trial(trial: Trial, traces_dir: Path | None = None) -> dict[str, An
             f"({START_ATTEMPTS} attempts): the machine is too loaded for {trial.robots} robots"
         )
     events = traces.merge((run.run / "trace").glob("*.jsonl"))
-    row = metrics(events, fleet, refs, trial, crashes.crashed, run.statuses())
+    down = [*crashes.crashed, *sorted(run.control.faults.cuts.down)]  # at the end
+    row = metrics(events, fleet, refs, trial, down, run.statuses())
     row["start_delay_s"], row["wall_s"] = round(delay, 2), round(time.perf_counter() - began, 4)
     finished = {e["robot"] for e in events if e["event"] == "applied_log"}
-    unfinished = sorted(set(run.procs) - finished - set(crashes.crashed))
+    unfinished = sorted(set(run.procs) - finished - set(down))
     if unfinished:  # a process that never wrote its last line: its trace is incomplete
         codes = {n: run.procs[n].returncode for n in unfinished}
         raise RuntimeError(

@@ -205,12 +205,12 @@ def resolve_faults(trial: Trial, ids: Sequence[str], leader_at: Any) -> FaultSch
                 continue  # no leader at that moment: nothing to crash
             entry = {**entry, "robot": allocator}
         elif isinstance(target, str) and target.startswith("@robot"):
-            entry = {**entry, "robot": ids[_robot_index(target, len(ids), n)]}
+            entry = {**entry, "robot": ids[robot_index(target, len(ids), n)]}
         entries.append(dict(entry))
     return FaultSchedule.from_config(entries, ids, f"faults.{trial.faults}")
 
 
-def _robot_index(target: str, robots: int, n: int) -> int:
+def robot_index(target: str, robots: int, n: int) -> int:
     _, _, index = target.partition(":")
     k = int(index) if index.isdigit() else 0 if not index else -1
     if not 0 <= k < robots:

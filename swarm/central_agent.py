@@ -99,6 +99,13 @@ class CentralLaunch(Launch):
         self.procs[name] = self._spawn(name, "swarm.central_agent", "--id", name)
 
 
+def _endpoint(run: Path, node_id: str) -> str:
+    """A free loopback port, or after a restart the endpoint published before
+    (the peers are connected to it)."""
+    published = run / "endpoints" / node_id
+    return published.read_text() if published.exists() else "tcp://127.0.0.1:0"
+
+
 class Process:
     """What allocator and executor share: socket, peers, loop, trace, status."""
 
@@ -113,7 +120,7 @@ class Process:
         self.hub = self.fleet.robot_index[CENTRAL_ID]
         self.epoch, self.stop = float(self.config["epoch"]), False
         self.transport = Transport(
-            node_id, "tcp://127.0.0.1:0", {}, self.scenario.network.link, self.config["seed"]
+            node_id, _endpoint(run, node_id), {}, self.scenario.network.link, self.config["seed"]
         )
         self.trace = open(run / "trace" / f"{node_id}.jsonl", "a", encoding="utf-8")  # noqa: SIM115
         self.core: Any = None

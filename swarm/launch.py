@@ -83,7 +83,11 @@ class Launch:
         if self.world:
             self.floor = self._spawn("world", "swarm.floor")
         for robot in self.scenario.robots:
-            self.procs[robot.id] = self._spawn(robot.id, "swarm.agent", "--id", robot.id)
+            self.respawn(robot.id)
+
+    def respawn(self, name: str) -> None:
+        """Start (or start again, after a crash) one robot's process; the launch owns it."""
+        self.procs[name] = self._spawn(name, "swarm.agent", "--id", name)
 
     def _spawn(self, name: str, module: str, *args: str) -> subprocess.Popen[bytes]:
         with open(self.run / f"{name}.log", "ab") as log:  # a restart appends
@@ -138,7 +142,7 @@ class Launch:
         proc = self.procs[robot]
         if kind == "restart":
             if proc.poll() is not None:
-                self.procs[robot] = self._spawn(robot, "swarm.agent", "--id", robot)
+                self.respawn(robot)
             return
         if proc.poll() is not None:
             return  # already gone: nothing to signal

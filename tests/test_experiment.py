@@ -302,7 +302,10 @@ def test_interrupted_run_keeps_finished_rows_and_resumes(tmp_path, workers):
 @pytest.mark.parametrize(
     "change, field",
     [
-        (('kind = "crash"', 'kind = "pause"'), "faults.crash_robot[0].kind"),
+        (
+            ('kind = "crash"\nrobot = "@robot"', 'kind = "pause"\nrobot = "@allocator"'),
+            "faults.crash_robot[0].kind: live, @allocator can only be crashed",
+        ),
     ],
 )
 def test_live_mode_refuses_what_the_runtime_cannot_run(tmp_path, change, field):
@@ -488,3 +491,22 @@ def test_results_commentary_follows_the_numbers(ratios, messages, words):
 )
 def test_verdicts_pick_the_winner_from_the_values(mine, theirs, better, expected):
     assert verdict(mine, theirs, better) == expected
+
+
+def test_live_scenario_text_carries_the_grids_faults_but_the_allocators_crash():
+    base = base_scenario(WAREHOUSE)
+    fleet = scaled_fleet(base, 4, 8, 5)
+    ids = [r.id for r in fleet.robots]
+    schedule = (
+        {"at": 2.0, "kind": "partition", "groups": [[ids[0]], ids[1:]]},
+        {"at": 3.0, "kind": "crash", "robot": "@robot:1"},
+        {"at": 4.0, "kind": "crash", "robot": "@allocator"},
+        {"at": 6.0, "kind": "restart", "robot": "@robot:1"},
+    )
+    trial = dataclasses.replace(live_trial(robots=4, tasks=8), faults="mixed", schedule=schedule)
+    faults = loads(scenario_text(base, fleet, trial)).faults.faults
+    assert [(f.kind, f.robot) for f in faults] == [
+        ("partition", None),
+        ("crash", ids[1]),
+        ("restart", ids[1]),
+    ], "the allocator's crash is fired by the trial when it comes (the leader then)"
