@@ -111,6 +111,8 @@ class LiveSetup:
     seed: int = 1
     keep: bool = False
     start_per_robot: float = STARTUP_S_PER_ROBOT
+    topology: str = "full"
+    """The CBBA gossip graph (Raft messages go direct whatever it is)."""
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> LiveSetup:
@@ -120,7 +122,8 @@ class LiveSetup:
     def describe(self) -> str:
         return (
             f"{TASKS_PER_ROBOT}N tasks at t={self.batch_at:g} s, duration {self.task_duration:g}"
-            f" s, seed {self.seed}, limit {self.limit:g} s after the batch, {os.cpu_count()} cores,"
+            f" s, {self.topology} topology, seed {self.seed}, limit {self.limit:g} s after the"
+            f" batch, {os.cpu_count()} cores,"
             f" run directories (WALs) in {tempfile.gettempdir()}"
         )
 
@@ -166,6 +169,9 @@ def add_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=1, help="position jitter of the fleet")
     parser.add_argument("--start-per-robot", type=seconds, default=STARTUP_S_PER_ROBOT)
     parser.add_argument("--keep", action="store_true", help="keep each case's run directory")
+    parser.add_argument(
+        "--topology", default="full", choices=("full", "ring", "line", "grid"), help="CBBA gossip"
+    )
 
 
 # -- the scenario ----------------------------------------------------------------------
@@ -208,7 +214,7 @@ def _head(base: Scenario, n_robots: int, setup: LiveSetup) -> str:
             robot_radius=world.robot_radius,
         )
         + _table("[allocation]", bundle_limit=base.bundle_limit)
-        + _table("[network]", topology="full")
+        + _table("[network]", topology=setup.topology)
     )
 
 
