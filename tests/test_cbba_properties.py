@@ -9,6 +9,7 @@ rest after convergence.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import networkx as nx
@@ -122,11 +123,42 @@ small = st.tuples(
 
 @settings(max_examples=80, deadline=None)
 @given(small)
-def test_at_least_half_the_optimum(case):
+def test_never_above_the_optimum(case):
     seed, n_robots, n_tasks, kind, limit = case
     fleet, graph, result = allocate(*case)
     if not nx.is_connected(graph):
+        return  # disconnected robots may disagree; agreement is tested elsewhere
+    best = Allocation.from_paths(fleet, optimal(fleet, limit)).score
+    assert result.allocation.score <= best + 1e-6, f"seed={seed}: beat the optimum?"
+
+
+def windowless(fleet: Fleet) -> Fleet:
+    """The same fleet with every time window opened: [0, inf)."""
+    opened = (dataclasses.replace(t, earliest=0.0, latest=math.inf) for t in fleet.tasks)
+    return Fleet(fleet.robots, tuple(opened))
+
+
+@settings(max_examples=80, deadline=None)
+@given(small)
+def test_at_least_half_the_optimum_where_it_is_a_theorem(case):
+    """CBBA's 50 % bound needs diminishing marginal gains: true marginal gains
+    (``gain="retimed"``) and no time windows.  It is *not* a property of the
+    default no-delay insertion rule, nor of any rule with windows, and an
+    earlier version of this test claimed it was: a sweep of about 20,000 cases
+    each found the standard rule below half the optimum in 17 windowed cases
+    (e.g. seed 54, 2 robots, 5 tasks, full graph, limit 2: 113.3 of 240.8)
+    and in 2 windowless ones (seed 1696801945, 2 robots, 3 tasks, line, limit 3),
+    and the re-timed rule in 8 windowed ones -- and the re-timed rule without
+    windows in none."""
+    seed, n_robots, n_tasks, kind, limit = case
+    fleet = windowless(random_fleet(seed, n_robots, n_tasks))
+    graph = random_graph(seed, kind, fleet)
+    if not nx.is_connected(graph):
         return
+    observer = check_every_round(fleet, limit)
+    result = run_synchronous(
+        fleet, graph, limit, wire.encode, wire.decode, gain="retimed", observer=observer
+    )
     best = Allocation.from_paths(fleet, optimal(fleet, limit)).score
     assert result.allocation.score >= 0.5 * best - 1e-9, (
         f"seed={seed}: {result.allocation.score} < {best}/2"
