@@ -38,6 +38,7 @@ from netsim.sim import SimConfig, Simulator
 from swarm import wire
 from tests.fleets import random_fleet, random_graph
 from tests.reference import assert_bidder_invariants, may_take, rescore
+from tests.test_cbba_properties import windowless
 
 SETTLE_BOUND_S = 30.0
 HEAL_BY_S = 20.0
@@ -139,9 +140,17 @@ small = fleets(4, 7)
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(small, st.floats(0.0, 0.3))
 def test_small_cases_score_at_least_half_the_optimum(case, loss):
+    """Where the 50 % bound is a theorem: re-timed (true marginal) gains and no
+    time windows (tests/test_cbba_properties.py gives the counterexamples)."""
     seed, n_robots, n_tasks, kind, limit = case
     link = LinkModel.from_config({"latency_ms": 50, "loss": loss})
-    fleet, _, result = run(seed, n_robots, n_tasks, kind, limit, link, FaultSchedule(), 30.0)
+    fleet = windowless(random_fleet(seed, n_robots, n_tasks, tight=False))
+    graph = random_graph(seed, kind, fleet)
+    config = SimConfig(until=30.0, gain="retimed")
+    sim = Simulator(
+        fleet, graph, limit, wire.encode, wire.decode, seed=seed, link=link, config=config
+    )
+    result = sim.run()
     assert result.converged, f"seed={seed}"
     best = Allocation.from_paths(fleet, optimal(fleet, limit)).score
     assert result.allocation.score >= 0.5 * best - 1e-9, f"seed={seed} {case}"
