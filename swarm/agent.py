@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import time
 from collections import Counter
@@ -52,6 +51,7 @@ from consensus.robot import NodeConfig, RobotNode
 from netsim.sim import default_voters
 from swarm import wire
 from swarm.drive import TICK_S, Driver
+from swarm.lifecycle import run_until_stopped
 from swarm.scenario import Scenario, loads
 from swarm.submit import read_inbox
 from swarm.transport import Transport
@@ -329,20 +329,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     agent = Agent(args.id, args.run)
 
-    def stop(signum: int, frame: Any) -> None:
-        agent.stop = True
-
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
-    try:
+    def body() -> None:
         agent.connect()
         agent.loop()
-    finally:
-        agent.close()
-        # Stopping already: a late SIGTERM must not turn a clean exit into -15 while
-        # the interpreter shuts down (it restores default handlers then).
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    return 0
+
+    return run_until_stopped(agent, body)
 
 
 if __name__ == "__main__":

@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import time
 from pathlib import Path
@@ -60,6 +59,7 @@ from experiments.central import (
 )
 from swarm import wire
 from swarm.launch import Launch
+from swarm.lifecycle import run_until_stopped
 from swarm.scenario import Scenario, loads
 from swarm.transport import Transport
 
@@ -295,18 +295,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     node: Process = Allocator(args.run) if args.id == CENTRAL_ID else Executor(args.id, args.run)
 
-    def stop(signum: int, frame: Any) -> None:
-        node.stop = True
-
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
     robots = [r.id for r in node.scenario.robots]
-    try:
+
+    def body() -> None:
         node.connect(robots if args.id == CENTRAL_ID else [CENTRAL_ID])
         node.loop()
-    finally:
-        node.close()
-    return 0
+
+    return run_until_stopped(node, body)
 
 
 if __name__ == "__main__":

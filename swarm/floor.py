@@ -22,17 +22,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 import zmq
 
 from consensus.errors import PeerError, UsageError
 from swarm import wire
 from swarm.drive import CmdVel, Pose
+from swarm.lifecycle import run_until_stopped
 from swarm.scenario import loads
 from swarm.world import DT, Floor
 
@@ -145,20 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--run", required=True, type=Path)
     args = parser.parse_args(argv)
     world = FloorProcess(args.run)
-
-    def stop(signum: int, frame: Any) -> None:
-        world.stop = True
-
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
-    try:
-        world.loop()
-    finally:
-        world.close()
-        # Stopping already: a late SIGTERM must not turn a clean exit into -15 while
-        # the interpreter shuts down (it restores default handlers then).
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    return 0
+    return run_until_stopped(world, world.loop)
 
 
 if __name__ == "__main__":
