@@ -325,6 +325,22 @@ class Bidder:
         apply_actions(rows, actions, incoming)
         self.release_outbid()
 
+    def retire(self, task: int) -> None:
+        """Take a task this robot has *finished* out of its bundle and path, and its
+        row (no winner).  Unlike being outbid (eq. 6-7) nothing added after it is
+        dropped: those bids were placed with the task ahead of them in the path, and
+        doing it first only made them earlier."""
+        if task not in self.bundle:
+            return
+        n = self.bundle.index(task)
+        del self.bundle[n], self.bundle_bids[n]
+        self.path.remove(task)
+        starts = schedule(self.fleet, self.robot, self.path)
+        assert starts is not None, "removing tasks cannot break a window"
+        self.starts = starts
+        self.state.winning_bids[task] = 0.0
+        self.state.winners[task] = NONE
+
     def release_outbid(self) -> bool:
         """Drop the first outbid task and all added after it (eq. 6-7)."""
         lost = next(

@@ -353,7 +353,12 @@ class RaftNode(NodeState):
                 return
         if self._heartbeat_elapsed >= self._config.heartbeat_ticks:
             self._heartbeat_elapsed = 0
-            self._broadcast_append("heartbeat")
+            self._heartbeats += 1
+            to_learners = self._heartbeats % self._config.learner_heartbeat_every == 0
+            learners = set(self._membership.learners)
+            for peer in sorted(self._state.progress.peers):
+                if to_learners or peer not in learners:
+                    self._send_append(peer, "heartbeat")
 
     def _check_quorum(self) -> bool:
         """Thesis §6.2: step down unless a quorum was heard from in the last timeout."""

@@ -92,6 +92,9 @@ class NodeState:
         self._pending_config_index = 0
         self._compaction_asked = self._log.offset
         self._election_elapsed = self._heartbeat_elapsed = self._randomized_timeout = 0
+        self._heartbeats = (
+            0  # sent by this leader: every learner_heartbeat_every-th reaches learners
+        )
         self._outbox: list[Send] = []
         self._effects: list[Effect] = []
         self._installed: Snapshot | None = None

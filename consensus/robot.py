@@ -14,16 +14,26 @@ sends ``Forward(command)`` to the one it knows, and retries every
 
 1. Every robot ``Join``s with its capabilities, then ``Renew``s its lease every
    ``renew_s``, stamping ``sent_at`` with its own clock.
-2. Once the robot has won the first task of its path continuously for
-   ``claim_stable_s`` and the ledger shows it open, it proposes
-   ``Claim(task, robot, bid)``; one claim in flight at a time.
+2. The robot claims the tasks of its path that the ledger shows open, in
+   path order and up to its capacity (the bundle limit), each once it is
+   *acknowledged*: every peer able to do the task whose table it heard in the
+   last ``failure_timeout_s`` has, since the robot won the task, sent a table
+   naming it the winner -- every rival in reach has seen the bid and none beat
+   it -- or,
+   failing that, once it has held the task for ``claim_stable_s``.  It
+   proposes ``Claim(task, robot, bid)``, one in flight per task.  Wins are
+   checked after every table as well as on every tick, so a claim leaves as
+   soon as the last acknowledgement arrives.
 3. A committed claim takes the task out of the auction for everyone (CBBA no
    longer bids on it; a robot that had it in its bundle drops it as if
    outbid).  A task reopened by ``Release`` or ``Expire`` re-enters it.
-4. The holder executes while ``Ledger.may_execute`` holds by its own clock:
+4. The holder executes its claims one at a time in path order, each while
+   ``Ledger.may_execute`` holds by its own clock:
    it holds the token and ``now < sent_at + lease_s`` of its latest applied
    renewal.  It fences itself (``fenced``) the moment that fails.  After
-   ``duration`` seconds of work it proposes ``Complete(token)``.
+   ``duration`` seconds of work it proposes ``Complete(token)``; once that is
+   applied the task leaves its bundle alone (``Bidder.retire``), the claims
+   after it stay.
 5. The leader proposes ``AddTask`` for arrived tasks and ``Expire(robot)``
    when ``Ledger.expirable`` says so on its clock (lease x (1 + max_drift)
    + margin after it last saw that robot renew); the expired robot's claims
@@ -118,11 +128,14 @@ class NodeConfig:
     """Each robot's clock is within +-1 % of true rate (clock_skew faults must stay under)."""
     margin_s: float = 0.5
     claim_stable_s: float = 1.0
+    """Claim a task held this long even if not every peer has acknowledged it."""
     retry_s: float = 1.0
     drive: bool = False
     """Work starts by driving to the task (a world process moves the robot): the
     task's duration counts from ``arrived``.  False: the work is the duration alone."""
-    raft: RaftConfig = field(default_factory=lambda: RaftConfig(election_ticks=10))
+    raft: RaftConfig = field(
+        default_factory=lambda: RaftConfig(election_ticks=10, learner_heartbeat_every=5)
+    )
     bugs: LedgerBugs = field(default_factory=LedgerBugs)
 
     def __post_init__(self) -> None:
@@ -175,6 +188,8 @@ class RobotNode:
         self.max_drift = relative_drift(config.clock_drift)
         self.renew_seen: dict[str, float] = {}
         self.won_since: dict[int, float] = {}
+        self.peer_tables: dict[int, tuple[tuple[int, ...], float, float]] = {}
+        """Per peer: winners of its newest table, its own stamp, and our local receipt time."""
         self.work: Work | None = None
         self.pending: dict[str, tuple[bytes, float, float]] = {}
         """purpose -> (command, last sent, first sent), until its effect is applied."""
@@ -233,6 +248,9 @@ class RobotNode:
             return self.emergency_stop(msg.origin, now)
         if isinstance(msg, BidTable):
             self._relay(self.cbba.on_message(msg, now))
+            self._heard_table(msg, now)
+            if not self.stopped:
+                self._claim_duties(now)
         elif isinstance(msg, Forward):
             self._propose_encoded(msg.command, now)
         elif sender:
@@ -244,13 +262,28 @@ class RobotNode:
         if self.stopped:
             return self._flush()  # keeps replicating the log, but neither claims nor works
         self._relay(self.cbba.on_tick(now))
-        self._track_wins(now)
+        self._claim_duties(now)
         self._lease_duties(now)
         self._work(now)
         if self.raft.role == "leader":
             self._leader_duties(now)
         self._retry(now)
         return self._flush()
+
+    def poll(self, now: float) -> Output:
+        """Between ticks (a driver may call it after every batch of messages): a CBBA
+        change held off by ``holdoff_s`` goes out as soon as the holdoff has passed,
+        rather than at the next tick.  Raft's clock is untouched."""
+        if self.cbba.pending and not self.stopped:
+            self._relay(self.cbba.on_tick(now))
+            self._claim_duties(now)
+        return self._flush()
+
+    def poll_due(self) -> float | None:
+        """Local time at which ``poll`` has something to do (None: nothing held off)."""
+        if not self.cbba.pending or self.stopped:
+            return None
+        return self.cbba.last_broadcast + self.cbba.config.holdoff_s
 
     def arrived(self, now: float) -> None:
         """The world reports the robot at its task: the service time starts now."""
@@ -372,7 +405,7 @@ class RobotNode:
 
     def _applied_claim(self, command: Claim, verdict: Applied, now: float) -> None:
         if command.robot == self.id:
-            self._settled("claim", now)
+            self._settled(f"claim:{command.task}", now)
         if verdict.accepted:
             if command.robot == self.id:
                 self._event("claim_committed", task=command.task, token=verdict.token)
@@ -383,10 +416,10 @@ class RobotNode:
 
     def _applied_complete(self, command: Complete, verdict: Applied, now: float) -> None:
         if command.robot == self.id:
-            self._settled("complete", now)
+            self._settled(f"complete:{command.task}", now)
         if verdict.accepted:
             self._event("completion_committed", task=command.task, token=verdict.token)
-            self._leave_auction(command.task, None)
+            self._leave_auction(command.task, None, finished_by=command.robot)
 
     def _applied_expire(self, command: Expire, verdict: Applied, now: float) -> None:
         self._settled(f"expire:{command.robot}", now)
@@ -395,12 +428,15 @@ class RobotNode:
                 self._event("lease_expired", task=self.work.task, token=self.work.token)
                 self.work = None
 
-    def _leave_auction(self, task_id: str, holder: str | None) -> None:
-        """A claimed or finished task: nobody bids on it; a bundle holding it drops it."""
+    def _leave_auction(self, task_id: str, holder: str | None, finished_by: str = "") -> None:
+        """A claimed or finished task: nobody bids on it; a bundle holding it drops it
+        -- as outbid, unless this robot finished it (then only it leaves the bundle)."""
         j = self.fleet.task_index[task_id]
         self.cbba.bidder.known[j] = False
         self.cbba.closed[j] = True
-        if j in self.cbba.bidder.bundle and holder != self.id:
+        if finished_by == self.id:
+            self.cbba.bidder.retire(j)
+        elif j in self.cbba.bidder.bundle and holder != self.id:
             self.cbba.state.winners[j] = NONE if holder is None else self.fleet.robot_index[holder]
             self.cbba.state.winning_bids[j] = 0.0
             self.cbba.bidder.release_outbid()
@@ -421,25 +457,50 @@ class RobotNode:
             self.cbba.state.winners[j], self.cbba.state.winning_bids[j] = NONE, 0.0
 
     # -- duties on every tick -----------------------------------------------------
-    def _track_wins(self, now: float) -> None:
-        mine = set(self.cbba.bidder.bundle)
+    def _heard_table(self, msg: BidTable, now: float) -> None:
+        """Remember a peer's newest table (by its own stamp: a late, reordered copy of
+        an older one does not count)."""
+        k = msg.sender
+        if k == self.index or not 0 <= k < self.fleet.n_robots:
+            return
+        stamp = msg.timestamps[k]
+        if k not in self.peer_tables or stamp >= self.peer_tables[k][1]:
+            self.peer_tables[k] = (msg.winners, stamp, now)
+
+    def _claim_duties(self, now: float) -> None:
+        """Claim the open, acknowledged (or long held) tasks of the path (module doc, 2)."""
+        mine = self.cbba.bidder.bundle
         self.won_since = {j: self.won_since.get(j, now) for j in mine}
-        path = self.cbba.bidder.path
-        if (
-            self.work
-            or "claim" in self.pending
-            or not path
-            or self.ledger.robot_spec(self.id) is None
-        ):
+        spec = self.ledger.robot_spec(self.id)
+        if spec is None or self.stopped:
             return
-        ids = [self.fleet.tasks[j].id for j in path]
-        head = next((n for n, t in enumerate(ids) if self.ledger.task_status(t) == "open"), None)
-        if head is None or self.ledger.claims_of(self.id):
-            return
-        j, task = path[head], ids[head]
-        if now - self.won_since[j] >= self.config.claim_stable_s:
-            bid = float(self.cbba.state.winning_bids[j])
-            self._submit("claim", Claim(task=task, robot=self.id, bid=bid, at=now), now)
+        pending = sum(p.startswith("claim:") for p in self.pending)
+        room = spec.capacity - len(self.ledger.claims_of(self.id)) - pending
+        for j in self.cbba.bidder.path:
+            if room <= 0:
+                return
+            task = self.fleet.tasks[j].id
+            if self.ledger.task_status(task) != "open" or f"claim:{task}" in self.pending:
+                continue
+            held = now - self.won_since[j]
+            why = "acknowledged" if self._acknowledged(j, now) else "held"
+            if why == "acknowledged" or held >= self.config.claim_stable_s:
+                bid = float(self.cbba.state.winning_bids[j])
+                claim = Claim(task=task, robot=self.id, bid=bid, at=now)
+                self._submit(f"claim:{task}", claim, now)
+                self._event("claim_proposed", task=task, why=why, won_for=round(held, 6))
+                room -= 1
+
+    def _acknowledged(self, j: int, now: float) -> bool:
+        """Every recently heard peer that could bid on ``j`` named this robot its
+        winner in a table received after it won ``j`` (a peer without the skill can
+        never outbid it).  Nobody heard at all yet: not acknowledged."""
+        since, horizon = self.won_since[j], now - self.cbba.config.failure_timeout_s
+        can = self.fleet.capability[:, j]
+        recent = {k: v for k, v in self.peer_tables.items() if v[2] >= horizon}
+        return bool(recent) and all(
+            w[j] == self.index and at >= since for k, (w, _, at) in recent.items() if can[k]
+        )
 
     def _lease_duties(self, now: float) -> None:
         if self.ledger.robot_spec(self.id) is None or now - self.last_renew < self.config.renew_s:
@@ -456,16 +517,18 @@ class RobotNode:
             self._fence(now)
         elif now >= w.until:
             self._event("task_completed", task=w.task, token=w.token)
-            self._submit(
-                "complete", Complete(task=w.task, robot=self.id, token=w.token, at=now), now
-            )
+            complete = Complete(task=w.task, robot=self.id, token=w.token, at=now)
+            self._submit(f"complete:{w.task}", complete, now)
             self.work = None
 
     def _maybe_start(self, now: float) -> None:
-        for task, token in self.ledger.claims_of(self.id):
+        """Start the first claim of the path (then any other claim held)."""
+        order = {self.fleet.tasks[j].id: n for n, j in enumerate(self.cbba.bidder.path)}
+        claims = sorted(self.ledger.claims_of(self.id), key=lambda c: order.get(c[0], len(order)))
+        for task, token in claims:
             if (
                 self.ledger.may_execute(self.id, task, token, now)
-                and "complete" not in self.pending
+                and f"complete:{task}" not in self.pending
             ):
                 duration = max(float(self.fleet.tasks[self.fleet.task_index[task]].duration), 0.5)
                 until = np.inf if self.config.drive else now + duration

@@ -589,6 +589,19 @@ def test_a_learners_vote_is_never_counted() -> None:
     assert n.role == "candidate"
 
 
+def test_learners_get_every_nth_heartbeat_and_every_new_entry_at_once() -> None:
+    """``learner_heartbeat_every``: voters hear every heartbeat, learners every n-th;
+    a proposal still reaches a learner with nothing in flight immediately."""
+    n = win(node(learners=["4", "5"], learner_heartbeat_every=3))
+    for peer in ("2", "3", "4", "5"):
+        ack(n, peer, n.last_index)
+    beats = [sorted(s.to for s in n.tick().messages) for _ in range(6)]
+    assert beats == [["2", "3"], ["2", "3"], ["2", "3", "4", "5"]] * 2
+    for peer in ("2", "3", "4", "5"):
+        ack(n, peer, n.last_index)
+    assert {s.to for s in n.propose(b"x").messages} == {"2", "3", "4", "5"}
+
+
 def test_learner_replicates_but_does_not_count_toward_a_quorum() -> None:
     n = win(node(learners=["4"]))
     assert n.progress.keys() == {"2", "3", "4"}
