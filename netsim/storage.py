@@ -129,6 +129,22 @@ def batch(
     return head + ([hard_state] if hard_state is not None else []) + list(entries)
 
 
+def must_sync(log: StoredLog, records: Sequence[Record]) -> bool:
+    """Whether a batch written after ``log`` must be fsynced before the Ready's
+    messages leave (etcd's ``MustSync``): it holds an entry or a snapshot, or a
+    hard state whose term or vote differs from the stored one.  A batch that only
+    advances ``commit`` need not be: the commit index is not a promise to anyone
+    (a restarted node relearns it from the leader, and it never exceeds entries
+    that were synced), so losing it in a crash is safe."""
+    term, vote = log.hard_state.term, log.hard_state.vote
+    for record in records:
+        if not isinstance(record, HardState):
+            return True
+        if (record.term, record.vote) != (term, vote):
+            return True
+    return False
+
+
 def _check_hard_state(hard: HardState) -> None:
     if not isinstance(hard, HardState):
         raise UsageError(f"save.hard_state: expected HardState, got {type(hard).__name__}")

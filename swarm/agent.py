@@ -29,12 +29,17 @@ roadmap distances (the travel model the robots drive); the battery goes to
 nearest dock.  Without a floor the work is the duration alone.  Tasks
 submitted to the running swarm arrive through ``RUN/inbox`` (``swarm.submit``)
 and fill the reserved slots (``config.json`` ``submit_slots``).
+
+``SWARM_PROFILE=DIR`` in the environment runs the agent under ``cProfile`` and
+writes ``DIR/ROBOT.prof`` (CPU seconds) when it ends; ``python3 -m pstats`` reads it.
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
 import json
+import os
 import sys
 import time
 from collections import Counter
@@ -47,6 +52,7 @@ import numpy as np
 from consensus.async_cbba import Output
 from consensus.errors import PeerError
 from consensus.fleet import Fleet, Task, with_slots
+from consensus.messages import BidTable
 from consensus.robot import NodeConfig, RobotNode
 from netsim.sim import default_voters
 from swarm import wire
@@ -88,6 +94,8 @@ class Agent:
             self.config["seed"],
         )
         self.announced = np.zeros(self.fleet.n_tasks, dtype=bool)
+        self.next_arrival = 0.0
+        """Seconds from the epoch of the next unannounced arrival (inf: none left)."""
         self.trace = open(run / "trace" / f"{robot_id}.jsonl", "a", encoding="utf-8")  # noqa: SIM115
         self.wal = WriteAheadLog.open(run / "wal" / robot_id)
         self.node = self._node()
@@ -164,12 +172,11 @@ class Agent:
         peers = [r.id for r in self.fleet.robots if r.id != self.id]
         deadline = self.peer_deadline()
         while time.monotonic() < deadline:
-            files = {p: self.run / "endpoints" / p for p in peers}
-            if all(f.exists() for f in files.values()):
-                for peer, f in sorted(files.items()):
-                    self.transport.add_peer(peer, f.read_text())
+            if set(peers) <= set(os.listdir(self.run / "endpoints")):
+                for peer in sorted(peers):
+                    self.transport.add_peer(peer, (self.run / "endpoints" / peer).read_text())
                 return
-            time.sleep(0.05)
+            time.sleep(0.1)
         raise SystemExit(f"agent {self.id}: peers did not publish endpoints by the deadline")
 
     def peer_deadline(self) -> float:
@@ -181,21 +188,21 @@ class Agent:
 
     # -- the loop -----------------------------------------------------------------
     def loop(self) -> None:
-        while time.time() < self.epoch:
-            time.sleep(0.01)
+        while (wait := self.epoch - time.time()) > 0:
+            time.sleep(min(wait, 0.25))  # 100 agents waking every 10 ms slow each other's start
         self.perform(self.node.on_start(self.clock.now()))
         next_tick, next_status = time.monotonic(), 0.0
         end = self.epoch + float(self.config["duration_s"])
         while not self.stop and time.time() < end:
-            due = min(next_tick, self.transport.next_due() or next_tick)
-            frames = self.transport.receive(due - time.monotonic())
-            self.perform_all([self.deliver(sender, frame) for sender, frame in frames])
+            frames = self.transport.receive(self.due(next_tick) - time.monotonic())
+            self.perform_all(self.deliver_all(frames))
+            self.perform(self.node.poll(self.clock.now()))
+            self.arrivals(self.clock.now())
             self.transport.flush()
             if time.monotonic() >= next_tick:
                 next_tick = time.monotonic() + TICK_S
                 now = self.clock.now()  # the robot's own clock (clock_skew faults)
                 self.control(now)
-                self.arrivals(now)
                 self.submitted(now)
                 self.perform(self.node.on_tick(now))
                 if self.world is not None:
@@ -203,6 +210,17 @@ class Agent:
             if time.time() >= next_status:
                 self.status()
                 next_status = time.time() + 1.0
+
+    def due(self, next_tick: float) -> float:
+        """Monotonic time to wake by: the next tick, a delayed frame's release, the
+        node's held-off CBBA change, or the next task arrival -- whichever is first."""
+        due = [next_tick, self.transport.next_due() or next_tick]
+        local = self.node.poll_due()
+        if local is not None:
+            due.append(time.monotonic() + (local - self.clock.now()) / self.clock.rate)
+        if self.next_arrival < np.inf:
+            due.append(time.monotonic() + self.epoch + self.next_arrival - time.time())
+        return min(due)
 
     def control(self, now: float) -> None:
         """Apply the launcher's live network settings when ``net.json`` changes."""
@@ -222,24 +240,53 @@ class Agent:
         if net.get("estop"):
             self.perform(self.node.emergency_stop("launcher", now))
 
-    def deliver(self, sender: str, frame: bytes) -> Output | None:
-        """Step the node with one frame; None (counted) for junk or a stranger."""
+    def deliver_all(self, frames: list[tuple[str, bytes]]) -> list[Output]:
+        """Step the node with one batch of frames: the control plane first (Raft,
+        forwarded commands, emergency stops, in arrival order), then CBBA with only
+        each sender's newest table of the batch -- a robot's table is its whole
+        state, so an older one carries nothing the newer does not (``coalesced``).
+        Under load a batch holds many tables; this keeps a claim's Raft round trip
+        from queueing behind them, and the merges to one per peer."""
+        control: list[tuple[str, Any]] = []
+        tables: dict[int, tuple[str, BidTable]] = {}
+        for sender, frame in frames:
+            msg = self.decoded(sender, frame)
+            if isinstance(msg, BidTable):
+                older = tables.get(msg.sender)
+                if older is not None:
+                    self.transport.counts["coalesced"] += 1
+                k = msg.sender
+                if older is None or msg.timestamps[k] >= older[1].timestamps[k]:
+                    tables[k] = (sender, msg)
+            elif msg is not None:
+                control.append((sender, msg))
+        now = self.clock.now()
+        return [self.node.on_message(msg, now, sender) for sender, msg in control] + [
+            self.node.on_message(msg, now, sender) for sender, msg in tables.values()
+        ]
+
+    def decoded(self, sender: str, frame: bytes) -> Any:
+        """One frame's message; None (counted) for junk or a stranger."""
         if sender not in self.fleet.robot_index:
             self.transport.counts["dropped:unknown_sender"] += 1
             return None
         try:
-            msg = wire.decode(frame)
+            return wire.decode(frame)
         except PeerError:
             self.transport.counts["dropped:malformed"] += 1
             return None
-        return self.node.on_message(msg, self.clock.now(), sender)
 
     def arrivals(self, now: float) -> None:
+        """Announce the tasks whose ``arrival_s`` (from the epoch) has come."""
+        if time.time() - self.epoch < self.next_arrival:
+            return
         elapsed = time.time() - self.epoch
         for j, task in enumerate(self.fleet.tasks):
             if not self.announced[j] and task.arrival <= elapsed:
                 self.announced[j] = True
                 self.perform(self.node.on_task(j, now))
+        waiting = [t.arrival for j, t in enumerate(self.fleet.tasks) if not self.announced[j]]
+        self.next_arrival = min(waiting, default=np.inf)
 
     def submitted(self, now: float) -> None:
         """Tasks the launcher accepted (``swarm.submit``): commit them through the log."""
@@ -333,7 +380,14 @@ def main(argv: list[str] | None = None) -> int:
         agent.connect()
         agent.loop()
 
-    return run_until_stopped(agent, body)
+    profile_dir = os.environ.get("SWARM_PROFILE")
+    if not profile_dir:
+        return run_until_stopped(agent, body)
+    profiler = cProfile.Profile(time.process_time)  # CPU seconds: fair under contention
+    try:
+        return run_until_stopped(agent, lambda: profiler.runcall(body))
+    finally:
+        profiler.dump_stats(Path(profile_dir) / f"{args.id}.prof")
 
 
 if __name__ == "__main__":

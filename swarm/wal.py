@@ -19,7 +19,10 @@ the entries after it only if the log holds its last entry, §7).
 
 fsync points: ``save`` writes one *batch* (the Ready's records, then a
 ``COMMIT``), flushes, and calls ``os.fsync`` on the file once before it
-returns, so the caller may then send the Ready's votes and acknowledgements.
+returns, so the caller may then send the Ready's votes and acknowledgements
+-- unless the batch only moves the commit index (``netsim.storage.must_sync``,
+etcd's rule): that is written and flushed but not fsynced, and a crash may
+lose it (a later fsync makes it durable with everything before it).
 A save with a snapshot rotates instead: it writes the whole resulting state
 (snapshot, hard state, later entries) to ``wal.log.tmp``, fsyncs it, renames
 it over ``wal.log`` and fsyncs the directory; creating a new WAL does the
@@ -53,7 +56,7 @@ from typing import BinaryIO
 from consensus.errors import MalformedMessage, UsageError
 from consensus.raft_messages import Entry, Snapshot
 from consensus.raft_types import HardState, PersistentState, Ready
-from netsim.storage import Record, StoredLog, batch
+from netsim.storage import Record, StoredLog, batch, must_sync
 from swarm import wire
 
 MAGIC = b"SWRMWAL\x01"
@@ -164,7 +167,8 @@ class WriteAheadLog:
         self._failed = True  # until the batch is durable; an OSError leaves it set
         writer.write(data)
         writer.flush()
-        os.fsync(writer.fileno())
+        if must_sync(self._log, records):
+            os.fsync(writer.fileno())
         for record in records:
             self._log.apply(record)
         self._failed = False

@@ -66,15 +66,40 @@ def seal(body: bytes) -> bytes:
     return body + zlib.crc32(body).to_bytes(4, "big")
 
 
+_FIELDS: dict[type[Any], tuple[str, ...]] = {}
+"""message class -> its field names in declaration order (``dataclasses.fields``, once)."""
+
+
+def _names(cls: type[Any]) -> tuple[str, ...]:
+    names = _FIELDS.get(cls)
+    if names is None:
+        names = _FIELDS[cls] = tuple(f.name for f in dataclasses.fields(cls))
+    return names
+
+
 def _body(msg: Any) -> tuple[str, list[Any]]:
     kind = KIND_OF.get(type(msg))
     if kind is None:
         raise UsageError(f"{type(msg).__name__} is not a registered message")
-    return kind, [getattr(msg, f.name) for f in dataclasses.fields(msg)]
+    return kind, [getattr(msg, name) for name in _names(type(msg))]
+
+
+_PACKED: dict[int, tuple[Any, msgpack.ExtType]] = {}
+_PACKED_KEPT = 4096
 
 
 def _nested(obj: Any) -> msgpack.ExtType:
-    return msgpack.ExtType(NESTED, msgpack.packb(_body(obj), default=_nested, use_bin_type=True))
+    """A nested message as its extension, packed once per object: messages are frozen,
+    and a leader sends the same log entries to every follower (and again on retries).
+    Keyed by identity; the entry keeps ``obj`` alive so its id cannot be reused."""
+    hit = _PACKED.get(id(obj))
+    if hit is not None and hit[0] is obj:
+        return hit[1]
+    ext = msgpack.ExtType(NESTED, msgpack.packb(_body(obj), default=_nested, use_bin_type=True))
+    if len(_PACKED) >= _PACKED_KEPT:
+        del _PACKED[next(iter(_PACKED))]  # oldest first
+    _PACKED[id(obj)] = (obj, ext)
+    return ext
 
 
 def _unpack(data: bytes, depth: int) -> Any:
@@ -104,7 +129,7 @@ def _build(kind: Any, values: Any) -> Any:
     cls = REGISTRY.get(kind) if type(kind) is str else None
     if cls is None:
         raise MalformedMessage(f"unknown message kind {kind!r}")
-    names = [f.name for f in dataclasses.fields(cls)]
+    names = _names(cls)
     if type(values) is not tuple or len(values) != len(names):
         raise MalformedMessage(f"{kind}: expected {len(names)} fields")
     try:

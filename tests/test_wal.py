@@ -326,6 +326,40 @@ def test_an_empty_save_writes_and_fsyncs_nothing(tmp_path: Path, spy: FsyncSpy) 
         assert len(spy.calls) == before and (tmp_path / LOG_NAME).stat().st_size == size
 
 
+def test_a_save_that_only_moves_the_commit_index_is_written_but_not_fsynced(
+    tmp_path: Path, spy: FsyncSpy
+) -> None:
+    """etcd's MustSync: entries, a new term or a new vote are promises and are fsynced;
+    a commit index alone is not, yet it is on disk for the next open to read."""
+    with WriteAheadLog.open(tmp_path) as wal:
+        wal.save(HardState(1, "r1", 0), entries(1, [1, 1]))
+        before = len(spy.calls)
+        wal.save(HardState(1, "r1", 2))
+        assert spy.calls[before:] == []
+        wal.save(HardState(1, "r2", 2))  # a new vote
+        wal.save(HardState(2, "r2", 2))  # a new term
+        wal.save(HardState(2, "r2", 2), entries(3, [2]))
+        assert len(spy.calls) == before + 3
+    with WriteAheadLog.open(tmp_path) as wal:
+        assert wal.load().hard_state == HardState(2, "r2", 2)
+
+
+def test_a_crash_after_an_unsynced_commit_keeps_every_promise(tmp_path: Path) -> None:
+    """Losing an unsynced commit-only batch (its bytes torn off the tail) leaves the
+    state of the last fsync: same term, vote and entries, an older commit index."""
+    with WriteAheadLog.open(tmp_path) as wal:
+        wal.save(HardState(1, "r1", 0), entries(1, [1, 1]))
+        synced = (tmp_path / LOG_NAME).stat().st_size
+        wal.save(HardState(1, "r1", 2))
+    data = (tmp_path / LOG_NAME).read_bytes()
+    for cut in range(synced, len(data)):
+        (tmp_path / LOG_NAME).write_bytes(data[:cut])
+        with WriteAheadLog.open(tmp_path) as wal:
+            state = wal.load()
+        assert state.hard_state == HardState(1, "r1", 0)
+        assert state.entries == entries(1, [1, 1])
+
+
 def test_a_compaction_fsyncs_the_new_file_then_the_directory(tmp_path: Path, spy) -> None:
     with WriteAheadLog.open(tmp_path) as wal:
         wal.save(HardState(1, "r1", 3), entries(1, [1, 1, 1, 1]))
