@@ -26,6 +26,8 @@ command        accepted only if
 ``Release``    claimed``, ``wrong robot`` (another holds it), ``stale token``
                (not the current token) all pass.  Complete -> done; Release -> open
 ``Renew``      the robot joined; makes an expired robot live again (rejoin)
+``Renewals``   always; each of its Renews is applied as above, in order
+               (``Applied.renewed``: the robots whose Renew was accepted)
 ``Expire``     the robot joined and is live; all its claims reopen
 ``Join``       always; a re-Join updates capabilities and makes the robot live
 ``SetVoters``  every id joined, every voter live
@@ -99,6 +101,7 @@ from consensus.ledger_commands import (
     Join,
     Release,
     Renew,
+    Renewals,
     RobotSpec,
     SetVoters,
     TaskSpec,
@@ -141,6 +144,7 @@ class Applied:
 
     ``token``: the fencing token granted (Claim) or ended (Complete, Release).
     ``reopened``: tasks that went back to open (Release, Expire), sorted.
+    ``renewed``: robots whose Renew inside a ``Renewals`` was accepted, in order.
     """
 
     index: int
@@ -149,6 +153,7 @@ class Applied:
     reason: str
     token: int | None = None
     reopened: tuple[str, ...] = ()
+    renewed: tuple[str, ...] = ()
 
 
 def robot_may_execute(sent_at_local: float, lease_s: float, now_local: float) -> bool:
@@ -211,6 +216,7 @@ class _Verdict:
     reason: str
     token: int | None = None
     reopened: tuple[str, ...] = ()
+    renewed: tuple[str, ...] = ()
 
 
 class Ledger:
@@ -264,6 +270,7 @@ class Ledger:
             reason=verdict.reason,
             token=verdict.token,
             reopened=verdict.reopened,
+            renewed=verdict.renewed,
         )
 
     def _add_task(self, index: int, cmd: AddTask) -> _Verdict:
@@ -332,6 +339,10 @@ class Ledger:
             lease = cmd.lease_s
         robot.live, robot.lease_until, robot.lease_s = True, until, lease
         return _Verdict(OK)
+
+    def _renewals(self, index: int, cmd: Renewals) -> _Verdict:
+        renewed = [r.robot for r in cmd.renewals if self._renew(index, r).reason == OK]
+        return _Verdict(OK, renewed=tuple(renewed))
 
     def _expire(self, index: int, cmd: Expire) -> _Verdict:
         robot = self._robots.get(cmd.robot)
@@ -497,6 +508,7 @@ _HANDLERS: dict[type[Any], Callable[[Ledger, int, Any], _Verdict]] = {
     Complete: Ledger._finish,
     Release: Ledger._finish,
     Renew: Ledger._renew,
+    Renewals: Ledger._renewals,
     Expire: Ledger._expire,
     Join: Ledger._join,
     SetVoters: Ledger._set_voters,

@@ -21,6 +21,9 @@ command            proposed by / meaning
 ``Release``        the holder, with its fencing token, giving the task back
 ``Renew``          a robot extends its lease; ``sent_at`` is the robot's own
                    clock when it sent the renewal (its lease runs from there)
+``Renewals``       the leader's batch of the Renews it received since its last
+                   tick, applied one by one in order: one entry instead of one
+                   per robot, as every replica applies every entry
 ``Expire``         the leader, once ``consensus.ledger.expiry_due`` holds
 ``Join``           a robot announces (or re-announces) its capabilities
 ``SetVoters``      the membership policy's choice of voters and learners
@@ -223,6 +226,24 @@ class Renew:
         _need_positive("ledger.renew", lease_s=self.lease_s)
 
 
+MAX_RENEWALS = 1024
+"""Most renewals one ``Renewals`` entry carries."""
+
+
+@message("ledger.renewals")
+class Renewals:
+    """Several ``Renew`` commands as one log entry, each for a different robot."""
+
+    renewals: tuple[Renew, ...]
+
+    def _check(self) -> None:
+        robots = [r.robot for r in self.renewals]
+        if not 1 <= len(robots) <= MAX_RENEWALS:
+            raise UsageError(f"ledger.renewals: 1 to {MAX_RENEWALS} renewals, got {len(robots)}")
+        if len(set(robots)) != len(robots):
+            raise UsageError("ledger.renewals: one renewal per robot")
+
+
 @message("ledger.expire")
 class Expire:
     """The leader declares ``robot``'s lease over at ``at`` (the leader's clock)."""
@@ -258,7 +279,7 @@ class SetVoters:
             raise UsageError("ledger.set_voters: voters and learners must be sorted")
 
 
-LedgerCommand = AddTask | Claim | Complete | Release | Renew | Expire | Join | SetVoters
+LedgerCommand = AddTask | Claim | Complete | Release | Renew | Renewals | Expire | Join | SetVoters
 """Anything ``Ledger.apply`` acts on."""
 
 COMMANDS: tuple[type[LedgerCommand], ...] = (
@@ -267,6 +288,7 @@ COMMANDS: tuple[type[LedgerCommand], ...] = (
     Complete,
     Release,
     Renew,
+    Renewals,
     Expire,
     Join,
     SetVoters,

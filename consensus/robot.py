@@ -69,16 +69,19 @@ import numpy as np
 
 from consensus.async_cbba import AsyncBidder, AsyncConfig, Output
 from consensus.cbba import NONE
-from consensus.errors import UsageError
+from consensus.errors import PeerError, UsageError
 from consensus.fleet import BATTERY_FLOOR, Fleet, FloatArray, Task
 from consensus.ledger import Applied, Ledger, LedgerBugs, relative_drift
 from consensus.ledger_commands import (
+    COMMANDS,
+    MAX_RENEWALS,
     AddTask,
     Claim,
     Complete,
     Expire,
     Join,
     Renew,
+    Renewals,
     RobotSpec,
     TaskSpec,
 )
@@ -196,6 +199,8 @@ class RobotNode:
         self.latencies: list[tuple[str, float]] = []
         """(purpose kind, local seconds from first submission to applied), own commands."""
         self.in_flight: dict[bytes, tuple[int, int]] = {}
+        self.renewal_batch: dict[str, Renew] = {}
+        """Leader only: the Renews received since the last tick, by robot."""
         """Leader only: command -> (term, log index) of its uncommitted proposal."""
         self.last_renew = -np.inf
         self.stopped = False
@@ -321,30 +326,62 @@ class RobotNode:
             self._out.sends.append((leader, Forward(command=data)))
 
     def _propose_encoded(self, data: bytes, now: float) -> None:
-        """Propose a command -- once per term: a retry of a command this leader
-        already appended and has not committed yet is dropped, so slow commits
-        under load do not fill the log with copies (the retry still matters after
-        a leader change: a new term has a new ``in_flight``)."""
+        """Propose a forwarded (or own) command, if this robot leads.  Junk and
+        non-ledger messages are refused and counted (``forwards_refused``): the
+        bytes would otherwise reach every replica's log.  A Renew waits for the
+        tick's ``Renewals`` batch (``_flush_renewals``).  Any other command is
+        proposed once per term: a retry of a command this leader already appended
+        and has not committed yet is dropped, so slow commits under load do not
+        fill the log with copies (the retry still matters after a leader change:
+        a new term has a new ``in_flight``)."""
+        if self.raft.role != "leader":
+            return  # the sender retries; it will learn the new leader from heartbeats
+        try:
+            command = self.decode(data)
+        except PeerError:
+            command = None
+        if type(command) not in COMMANDS:
+            self.counts["forwards_refused"] += 1
+            return
+        self._saw_renewal(command, now)
+        if isinstance(command, Renew):
+            self.renewal_batch[command.robot] = command
+            return
         term, index = self.in_flight.get(data, (-1, -1))
         if term == self.raft.term and index > self.raft.commit_index:
             self.counts["retries_deduplicated"] += 1
             return
+        self._propose(data, now)
+
+    def _propose(self, data: bytes, now: float) -> None:
         try:
             ready = self.raft.propose(data)
         except NotLeader:
-            return  # the sender retries; it will learn the new leader from heartbeats
+            return
         if len(self.in_flight) > IN_FLIGHT_PRUNE:
             commit = self.raft.commit_index
             self.in_flight = {d: ti for d, ti in self.in_flight.items() if ti[1] > commit}
         self.in_flight[data] = (self.raft.term, self.raft.last_index)
-        self._saw_renewal(data, now)
         self._ready(ready, now)
 
-    def _saw_renewal(self, data: bytes, now: float) -> None:
-        """The leader's ``renew_seen`` is its clock at *receipt* (= proposal) of a
-        Renew or Join, never at apply: a renewal received before an Expire decision
-        is then always in the log before that Expire, as the lease proof needs."""
-        command = self.decode(data)
+    def _flush_renewals(self, now: float) -> None:
+        """Propose the Renews received since the last tick as one ``Renewals`` entry
+        (sorted by robot, at most ``MAX_RENEWALS`` each).  Every replica applies
+        every entry, so one renewal entry per robot per ``renew_s`` was the bulk of
+        a large fleet's log.  Called before any Expire decision of the same tick."""
+        batch, self.renewal_batch = self.renewal_batch, {}
+        if self.raft.role != "leader":
+            return  # dropped with the leadership; each robot retries its Renew
+        renewals = [batch[r] for r in sorted(batch)]
+        for at in range(0, len(renewals), MAX_RENEWALS):
+            chunk = tuple(renewals[at : at + MAX_RENEWALS])
+            self._propose(self.encode(Renewals(renewals=chunk)), now)
+
+    def _saw_renewal(self, command: Any, now: float) -> None:
+        """The leader's ``renew_seen`` is its clock at *receipt* of a Renew or Join,
+        never at apply: a renewal received before an Expire decision is then always
+        in the log before that Expire (the tick's batch is proposed before the
+        tick's Expires), as the lease proof needs."""
         if isinstance(command, Renew):
             self.renew_seen[command.robot] = now
         elif isinstance(command, Join):
@@ -372,12 +409,18 @@ class RobotNode:
 
     # -- applying committed commands ----------------------------------------------
     def _apply(self, entry: Entry, now: float) -> None:
-        verdict = self.ledger.apply_encoded(entry.index, entry.command, self.decode)
+        try:
+            command = self.decode(entry.command)
+        except PeerError:  # rejected as malformed, identically on every replica
+            command = None
+        if command is None:
+            verdict = self.ledger.apply_encoded(entry.index, entry.command, self.decode)
+        else:
+            verdict = self.ledger.apply(entry.index, command)
         outcome = "accepted" if verdict.accepted else "rejected"
         self.counts[f"{verdict.kind.removeprefix('ledger.')}_{outcome}"] += 1
-        command = self.decode(entry.command)
         handler = getattr(self, f"_applied_{verdict.kind.removeprefix('ledger.')}", None)
-        if handler is not None:
+        if handler is not None and command is not None:
             handler(command, verdict, now)
         for task in verdict.reopened:
             self._reopen(task, getattr(command, "robot", None))
@@ -388,6 +431,10 @@ class RobotNode:
 
     def _applied_renew(self, command: Renew, verdict: Applied, now: float) -> None:
         if command.robot == self.id:
+            self._settled("renew", now)
+
+    def _applied_renewals(self, command: Renewals, verdict: Applied, now: float) -> None:
+        if any(r.robot == self.id for r in command.renewals):
             self._settled("renew", now)
 
     def _applied_add_task(self, command: AddTask, verdict: Applied, now: float) -> None:
@@ -542,6 +589,7 @@ class RobotNode:
         self.work = None
 
     def _leader_duties(self, now: float) -> None:
+        self._flush_renewals(now)
         for j in np.flatnonzero(self.cbba.bidder.known):
             task = self.fleet.tasks[int(j)]
             if self.ledger.task_status(task.id) is None and f"add:{task.id}" not in self.pending:

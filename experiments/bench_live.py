@@ -51,10 +51,13 @@ cores)).  Third table: each case's ratios to the baseline, the smallest N in
 ``--robots`` (5 in the default list), measured in the same run.  Numbers are
 measurements on this machine, never thresholds.
 
-Why time-to-claim has a floor: a robot claims its path's head only after
-winning it continuously for ``NodeConfig.claim_stable_s`` (1 s), and holds
-one claim at a time, so a robot's second task is claimed after its first is
-done (``--task-duration`` plus a commit).
+What time-to-claim is made of: the task's announcement, CBBA rounds until
+the robot wins it, the acknowledgement (every capable peer's next table names
+it; ``consensus.robot``, module doc item 2), and one ledger commit (forward to
+the leader, fsync, a voter quorum's fsync, the commit reaching the claimer).
+A robot claims its whole path at once, so a robot's second task does not wait
+for its first to be done.  Each agent's trace has ``claim_proposed`` with
+``why`` and ``won_for``, so a run kept with ``--keep`` splits the two halves.
 """
 
 from __future__ import annotations

@@ -35,6 +35,7 @@ from consensus.ledger_commands import (
     Join,
     Release,
     Renew,
+    Renewals,
     RobotSpec,
     SetVoters,
     TaskSpec,
@@ -142,6 +143,11 @@ REJECTIONS = [
      "unknown robot", None),
     ("renew rejoins expired", [Expire(robot="r1", at=5.0)],
      Renew(robot="r1", sent_at=6.0, lease_s=3.0), "ok", None),
+    ("renewals ok", [], Renewals(renewals=(Renew(robot="r1", sent_at=1.0, lease_s=3.0),)),
+     "ok", None),
+    ("renewals with a stranger", [],
+     Renewals(renewals=(Renew(robot="ghost", sent_at=1.0, lease_s=3.0),
+                        Renew(robot="r2", sent_at=1.0, lease_s=3.0))), "ok", None),
     ("expire ok", [], Expire(robot="r1", at=5.0), "ok", None),
     ("expire unknown robot", [], Expire(robot="ghost", at=5.0), "unknown robot", None),
     ("expire twice", [Expire(robot="r1", at=5.0)], Expire(robot="r1", at=6.0),
@@ -185,6 +191,31 @@ def test_rule_table(history: list[object], command: object, reason: str, token: 
 def test_every_command_kind_has_a_row():
     kinds = {type(row[2]) for row in REJECTIONS}
     assert set(COMMANDS) <= kinds
+
+
+def test_renewals_apply_each_renew_in_order_exactly_as_alone():
+    """A batch is its Renews one by one: same state, and ``renewed`` names those
+    accepted (a stranger's is refused inside an accepted batch)."""
+    renews = (
+        Renew(robot="r2", sent_at=4.0, lease_s=3.0),
+        Renew(robot="ghost", sent_at=4.0, lease_s=3.0),
+        Renew(robot="r1", sent_at=6.0, lease_s=2.0),
+    )
+    alone, _ = run(*BASE, Expire(robot="r1", at=5.0), *renews)
+    batched, _ = run(*BASE, Expire(robot="r1", at=5.0))
+    verdict = batched.apply(batched.last_applied + 1, Renewals(renewals=renews))
+    assert verdict.accepted and verdict.renewed == ("r2", "r1")
+    assert without_index(batched.to_state()) == without_index(alone.to_state())
+    assert batched.lease_deadline("r1") == 8.0 and batched.is_live("r1")
+
+
+@pytest.mark.parametrize(
+    "renews, match",
+    [((), "1 to"), ((Renew(robot="r1", sent_at=1.0, lease_s=3.0),) * 2, "one renewal per")],
+)
+def test_a_bad_renewals_batch_is_refused_on_construction(renews, match) -> None:
+    with pytest.raises(UsageError, match=match):
+        Renewals(renewals=renews)
 
 
 def test_claim_grants_the_index_as_token_and_records_the_holder():

@@ -51,6 +51,7 @@ from consensus.ledger_commands import (
     Join,
     Release,
     Renew,
+    Renewals,
     RobotSpec,
     SetVoters,
     TaskSpec,
@@ -105,7 +106,7 @@ VARIANTS = (  # skills, max_payload, battery, capacity
     (("scan",), 2.0, BATTERY_FLOOR, 3),
 )
 KINDS = ("claim",) * 5 + ("complete",) * 3 + ("release",) * 2 + ("renew",) * 2 + (
-    "expire", "add", "add", "join", "join", "voters",
+    "expire", "add", "add", "join", "join", "voters", "renewals",
 )  # fmt: skip
 WARMUP = [("join", i, 0, 0, 0, 0) for i in range(4)] + [("add", i, 0, 0, 0, 0) for i in range(3)]
 """Decoded ops every case starts with, so random claims find robots and tasks."""
@@ -262,6 +263,10 @@ class Reference:
         elif isinstance(c, (Renew, Expire)):
             self.live[c.robot] = isinstance(c, Renew)
             return self._expire(c.robot) if isinstance(c, Expire) else ()
+        elif isinstance(c, Renewals):
+            for r in c.renewals:
+                if r.robot in self.robots:
+                    self.live[r.robot] = True
         return ()
 
     def _expire(self, robot: str) -> tuple[str, ...]:
@@ -296,6 +301,10 @@ def realise(op: Sequence[int], safety: Safety) -> object:
         return Renew(robot=ROBOT_IDS[a % len(ROBOT_IDS)], sent_at=c / 10, lease_s=1.0 + d % 10)
     if name == "expire":
         return Expire(robot=ROBOT_IDS[a % len(ROBOT_IDS)], at=c / 10)
+    if name == "renewals":
+        robots = [r for i, r in enumerate(ROBOT_IDS) if a >> i & 1] or [ROBOT_IDS[0]]
+        renews = (Renew(robot=r, sent_at=c / 10, lease_s=1.0 + d % 10) for r in robots)
+        return Renewals(renewals=tuple(renews))
     voters = tuple(r for i, r in enumerate(ROBOT_IDS) if a >> i & 1) or ("r0",)
     learners = tuple(r for i, r in enumerate(ROBOT_IDS) if b >> i & 1 and r not in voters)
     return SetVoters(voters=voters, learners=learners)

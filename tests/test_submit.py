@@ -16,7 +16,7 @@ import pytest
 
 from consensus.errors import UsageError
 from consensus.fleet import BATTERY_FLOOR, SLOT_PREFIX, Fleet, Robot, Task, with_slots
-from consensus.ledger_commands import AddTask, TaskSpec
+from consensus.ledger_commands import AddTask, Renew, Renewals, TaskSpec
 from consensus.robot import RESUME_PERCENT, Forward, RobotNode
 from swarm import wire
 
@@ -198,3 +198,27 @@ def test_a_leader_appends_a_retried_command_once_per_term():
     swarm.run(3.0)
     assert [e["task"] for e in swarm.named("task_added") if e["robot"] == leader.id] == ["late"]
     assert leader.counts["add_task_accepted"] == 1 and leader.counts["add_task_rejected"] == 0
+
+
+def test_a_leader_refuses_junk_forwards_and_batches_renewals_per_tick():
+    """A forwarded command that is not a ledger command never reaches the log (every
+    replica would apply it); Renews received between ticks become one entry."""
+    swarm = Swarm(three_robots, 3)
+    swarm.run(3.0)
+    leader = next(n for n in swarm.nodes if n.raft.role == "leader")
+    before = leader.raft.last_index
+    junk = [b"\x00junk", wire.encode(spec("not-a-command", 1.0))]
+    for data in junk:
+        swarm.perform(leader, leader.on_message(Forward(command=data), swarm.now, "r1"))
+    assert leader.raft.last_index == before and leader.counts["forwards_refused"] == 2
+    for sender in ("r1", "r2", "r1"):  # r1's retry replaces its first Renew
+        renew = Renew(robot=sender, sent_at=swarm.now, lease_s=3.0)
+        swarm.perform(leader, leader.on_message(Forward(command=wire.encode(renew)), 0, sender))
+    assert leader.raft.last_index == before, "renewals wait for the tick"
+    swarm.perform(leader, leader.on_tick(swarm.now + 0.05))
+    new = [wire.decode(e.command) for e in leader.raft.log if e.index > before and e.command]
+    batches = [c for c in new if isinstance(c, Renewals)]
+    assert len(batches) == 1 and {"r1", "r2"} <= {r.robot for r in batches[0].renewals}
+    assert not any(isinstance(c, Renew) for c in new)
+    swarm.run(2.0)
+    assert all(n.ledger.is_live(r) for n in swarm.nodes for r in ("r0", "r1", "r2"))
