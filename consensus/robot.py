@@ -16,10 +16,9 @@ sends ``Forward(command)`` to the one it knows, and retries every
    ``renew_s``, stamping ``sent_at`` with its own clock.
 2. The robot claims the tasks of its path that the ledger shows open, in
    path order and up to its capacity (the bundle limit), each once it is
-   *acknowledged*: every peer able to do the task whose table it heard in the
-   last ``failure_timeout_s`` has, since the robot won the task, sent a table
-   naming it the winner -- every rival in reach has seen the bid and none beat
-   it -- or,
+   *acknowledged* (``_acknowledged``): since it won the task, it has news of
+   every live robot able to do it, none of which beat it, and every such
+   neighbour it hears has sent a table naming it the winner -- or,
    failing that, once it has held the task for ``claim_stable_s``.  It
    proposes ``Claim(task, robot, bid)``, one in flight per task.  Wins are
    checked after every table as well as on every tick, so a claim leaves as
@@ -539,11 +538,18 @@ class RobotNode:
                 room -= 1
 
     def _acknowledged(self, j: int, now: float) -> bool:
-        """Every recently heard peer that could bid on ``j`` named this robot its
-        winner in a table received after it won ``j`` (a peer without the skill can
-        never outbid it).  Nobody heard at all yet: not acknowledged."""
+        """Since this robot won ``j``: its own table holds news of every live robot
+        able to do ``j`` (``s_i[m]`` stamped after the win, so each rival's later
+        bids were weighed and none beat it -- reached through any number of hops),
+        and every recently heard neighbour able to do ``j`` named it the winner in a
+        table received after the win (they have seen the bid).  A robot able to do
+        nothing of ``j`` can never outbid it.  Nobody heard at all: not acknowledged."""
         since, horizon = self.won_since[j], now - self.cbba.config.failure_timeout_s
-        can = self.fleet.capability[:, j]
+        can = self.fleet.capability[:, j].copy()
+        can[self.index] = False
+        stamps, suspected = self.cbba.state.timestamps, self.cbba.suspected
+        if np.any(can & ~suspected & (stamps < since)):
+            return False
         recent = {k: v for k, v in self.peer_tables.items() if v[2] >= horizon}
         return bool(recent) and all(
             w[j] == self.index and at >= since for k, (w, _, at) in recent.items() if can[k]

@@ -91,6 +91,8 @@ class Swarm:
         self.now, self.events = 0.0, []
         self.unreachable: set[str] = set()
         """Robots whose incoming messages are dropped (a cut network)."""
+        self.asleep: set[str] = set()
+        """Robots that are not ticked (silent, yet not known to be dead)."""
         for node in self.nodes:
             self.perform(node, node.on_start(0.0))
 
@@ -116,7 +118,8 @@ class Swarm:
         for _ in range(round(seconds / TICK)):
             self.now += TICK
             for node in self.nodes:
-                self.perform(node, node.on_tick(self.now))
+                if node.id not in self.asleep:
+                    self.perform(node, node.on_tick(self.now))
 
     def named(self, event: str) -> list[dict]:
         return [e for e in self.events if e["event"] == event]
@@ -222,3 +225,27 @@ def test_a_leader_refuses_junk_forwards_and_batches_renewals_per_tick():
     assert not any(isinstance(c, Renew) for c in new)
     swarm.run(2.0)
     assert all(n.ledger.is_live(r) for n in swarm.nodes for r in ("r0", "r1", "r2"))
+
+
+@pytest.mark.parametrize("rival_skill", ["pick", "weld"])
+def test_a_claim_waits_for_news_of_every_capable_rival(rival_skill: str) -> None:
+    """r0 wins a task at once.  It is acknowledged (claimed at once) only if r2, silent
+    but not yet suspected, cannot do it; a capable r2 it has no news of since the win
+    could be outbidding it, so r0 claims only after holding it ``claim_stable_s``."""
+
+    def fleet() -> Fleet:
+        robots = (robot("r0", 0.0), robot("r1", 30.0), robot("r2", 60.0, (rival_skill,)))
+        return with_slots(Fleet(robots, ()), 2)
+
+    swarm = Swarm(fleet, 3)
+    swarm.run(3.0)
+    swarm.asleep, swarm.unreachable = {"r2"}, {"r2"}
+    r0 = swarm.nodes[0]
+    swarm.perform(r0, r0.submit(spec("near-r0", 1.0), swarm.now))
+    swarm.run(3.0)
+    [proposed] = [e for e in swarm.named("claim_proposed") if e["task"] == "near-r0"]
+    assert proposed["robot"] == "r0"
+    expected = "acknowledged" if rival_skill == "weld" else "held"
+    assert proposed["why"] == expected
+    if expected == "held":
+        assert proposed["won_for"] >= r0.config.claim_stable_s
