@@ -33,15 +33,23 @@ bundle changed, and all live robots that can reach each other hold one
 winners table.  It is reported in virtual seconds.
 
 Every handler returns an ``Output``: the message to broadcast, if any.
+``on_messages`` takes a batch of tables (what a robot's socket buffer held
+when it read it): Table 1 and release per table, in order, as
+``Bidder.receive`` does, then one rebuild and at most one broadcast;
+``on_message`` is a batch of one.
 
 Cost: the handlers take exact fast paths -- the same result as the plain
 algorithm, for less work.  ``consensus.cbba_fast`` describes them all and
 holds Table 1 on differing cells, the message arrays and the memoised bids;
-the skipped rebuilds (``_after_change``, ``_nothing_to_add``) are here.
+the skipped rebuilds (``_after_change``, ``_nothing_to_add``) are here, and so
+is the quiet tick: with ``sole_writer`` (nothing but these handlers writes the
+tables -- the simulator's plain CBBA robots, not ``RobotNode``'s) a tick that
+suspects nobody only checks whether a broadcast is due.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -107,8 +115,13 @@ class AsyncBidder:
         gain: str = "standard",
         config: AsyncConfig = AsyncConfig(),
         known: np.ndarray | None = None,
+        sole_writer: bool = False,
     ) -> None:
         self.bidder: Bidder = MemoBidder(fleet, robot, bundle_limit, gain)
+        self.sole_writer = sole_writer
+        """Only this object's handlers write its tables, bundle and known tasks, and the
+        fleet does not change (the simulator's plain CBBA robots; not ``RobotNode``'s,
+        which edits them for the ledger)."""
         self.bidder.known = np.zeros(fleet.n_tasks, dtype=bool) if known is None else known.copy()
         self.config = config
         self.heard_at = np.full(fleet.n_robots, now)
@@ -147,19 +160,50 @@ class AsyncBidder:
         self.bidder.known[task] = True
         return self._after_change(now, self._fingerprint())
 
+    def know(self, task: int) -> None:
+        """A task is known without a step (its notice waits in a paused robot's buffer):
+        the next tick releases and rebuilds with it, as after any outside write."""
+        self.bidder.known[task] = True
+        self._settled = None
+
     def on_message(self, msg: BidTable, now: float, sender: str = "") -> Output:
         """Consensus with one neighbour's table; stale or foreign tables are dropped."""
-        fleet, state = self.bidder.fleet, self.bidder.state
+        return self.on_messages((msg,), now)
+
+    def on_messages(self, msgs: Sequence[BidTable], now: float) -> Output:
+        """Consensus with a batch of tables, in order -- Table 1 and release per table,
+        as ``Bidder.receive`` -- then one rebuild, and at most one broadcast: what a
+        robot does with all its socket buffer held when it read it.
+
+        Timestamps only grow, so robot m's news advanced during the batch exactly
+        where the stamps now exceed those before it (``_heard`` once)."""
+        state = self.bidder.state
         self.changed = False
-        if len(msg.winners) != fleet.n_tasks or len(msg.timestamps) != fleet.n_robots:
+        initial = state.timestamps.copy()
+        before = self._fingerprint()
+        bids, winners = before[0], before[1]
+        rebuild: bool | None = None
+        for msg in msgs:
+            acted = self._merge(msg, bids, winners)
+            if acted is not None:
+                rebuild = acted or bool(rebuild)
+                bids, winners = state.winning_bids.tobytes(), state.winners.tobytes()
+        self._heard(state.timestamps > initial, now)
+        if rebuild is None:
             return _NOTHING
+        return self._after_change(now, before, rebuild=rebuild)
+
+    def _merge(self, msg: BidTable, bids: bytes, winners: bytes) -> bool | None:
+        """Table 1 with one table (``bids``, ``winners``: ours, as bytes).  None: nothing
+        but timestamps merged (stale, foreign or equal table); else whether a cell was
+        updated or reset, and the tasks it names are known."""
+        fleet, state = self.bidder.fleet, self.bidder.state
+        if len(msg.winners) != fleet.n_tasks or len(msg.timestamps) != fleet.n_robots:
+            return None
         k = msg.sender
         if k == self.robot or msg.timestamps[k] < state.timestamps[k]:
-            return _NOTHING
+            return None
         table = table_arrays(msg)
-        advanced = table.timestamps > state.timestamps
-        bids, winners = state.winning_bids.tobytes(), state.winners.tobytes()
-        before = (bids, winners, tuple(self.bidder.bundle))
         acted: bool | None = None
         if not table.exact:  # compare what was sent, as sent
             same = msg.winners == tuple(state.winners.tolist()) and msg.winning_bids == tuple(
@@ -172,24 +216,32 @@ class AsyncBidder:
         if acted is None:
             # Same winners and bids: every Table 1 cell leaves; only news ages.
             np.maximum(state.timestamps, table.timestamps, out=state.timestamps)
-            self._heard(advanced, now)
-            return _NOTHING
-        # Table 1 does not read the known tasks, so this may follow it.  Bidder.receive
-        # would release_outbid next; _after_change does, and nothing in between reads
-        # the bundle (release_outbid twice is release_outbid once).
+            return None
+        # Table 1 does not read the known tasks, so this may follow it.  Then, as
+        # Bidder.receive does, release: the tasks it frees are reset, and the next
+        # table of the batch meets them so.
         self.bidder.known |= table.named & ~self.closed
-        self._heard(advanced, now)
-        return self._after_change(now, before, rebuild=acted)
+        if acted:
+            self.bidder.release_outbid()
+        return acted
 
     def _heard(self, advanced: npt.NDArray[np.bool_], now: float) -> None:
         self.heard_at[advanced] = now
         self.suspected[advanced] = False
 
     def on_tick(self, now: float) -> Output:
-        """Failure detection and periodic rebroadcast."""
-        before = self._fingerprint()
+        """Failure detection and periodic rebroadcast.
+
+        With ``sole_writer``, a tick that suspects nobody skips ``_after_change``: every
+        handler ends settled (its inputs are ``_settled``), nothing else writes the
+        tables, so it would change nothing."""
         silent = now - self.heard_at > self.config.failure_timeout_s
-        if np.count_nonzero(silent):
+        quiet = not np.count_nonzero(silent)
+        if quiet and self.sole_writer and self._settled is not None:
+            self.changed = False
+            return self._due(now)
+        before = self._fingerprint()
+        if not quiet:
             silent &= ~self.suspected
             silent[self.robot] = False
             for m in silent.nonzero()[0].tolist():
@@ -197,6 +249,10 @@ class AsyncBidder:
         changed = self._after_change(now, before)
         if changed.broadcast is not None:
             return changed
+        return self._due(now)
+
+    def _due(self, now: float) -> Output:
+        """The held-off change, or the periodic rebroadcast, if its time has come."""
         due = self.config.holdoff_s if self.pending else self.config.rebroadcast_s
         return self._broadcast(now) if now - self.last_broadcast >= due else _NOTHING
 

@@ -12,8 +12,10 @@ algorithm (``Bidder.receive`` then ``release_outbid`` and ``build_bundle``):
   row has ``z_kj == z_ij``.  A table equal to ours (the periodic rebroadcasts
   of a converged swarm) only merges timestamps.  On the few differing tasks
   Table 1 runs in scalar form (``table1_action``), the same compiled table
-  and the same comparisons as ``consensus.cbba.resolve``
-  (``tests/test_sim.py`` checks them against each other).
+  and the same comparisons as ``consensus.cbba.resolve``; from
+  ``VECTOR_CELLS`` differing tasks on, in numpy over them (cells are
+  independent, so all at once is one by one).  ``tests/test_sim.py`` checks
+  all three against each other.
 * A message's arrays are built once per message object (``table_arrays``):
   a broadcast reaches every neighbour as one decoded object.
 * ``release_outbid`` + ``build_bundle`` are skipped when none of their inputs
@@ -25,11 +27,13 @@ algorithm (``Bidder.receive`` then ``release_outbid`` and ``build_bundle``):
   (``_nothing_to_add``).
 * Bids for a path are computed once per (path, fleet) (``_MemoBidder``):
   they depend on nothing else.
+* The table a robot broadcasts is validated on its arrays
+  (``BidTable.of_arrays``), not item by item: the same rules, at numpy speed.
 
 "The fleet" is compared by identity of its ``tasks`` and ``robots`` tuples:
 ``Fleet.install`` and ``Fleet.set_battery`` replace them whenever they
-rewrite an array.  A table whose bids are ints (legal on the wire) is
-compared as sent, as ``Bidder.receive`` would see it.  ``tests/test_sim.py``
+rewrite an array.  A table with an int bid (legal on the wire) that its float
+does not equal is compared as sent, as ``Bidder.receive`` would see it.  ``tests/test_sim.py``
 steps this core and a plain one (no fast paths) side by side, and runs whole
 simulations both ways, with and without the ledger: same state after every
 step, same trace.
@@ -38,6 +42,7 @@ step, same trace.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from operator import itemgetter
 from typing import Any
 
 import numpy as np
@@ -76,7 +81,24 @@ def _lookup() -> list[list[int]]:
     return rows
 
 
+def _none_is_never_read(table: list[list[int]]) -> bool:
+    """No action depends on a condition about a winner that is none: bits 1 and 3
+    (s_km) when the sender names nobody, bit 2 (s_kn) when the receiver does."""
+    none_sender, none_receiver = SENDER_CATEGORIES.index("none"), RECEIVER_CATEGORIES.index("none")
+    width = len(RECEIVER_CATEGORIES)
+    return all(
+        table[none_sender * width + r][bits] == table[none_sender * width + r][bits & ~0b1010]
+        and table[s * width + none_receiver][bits]
+        == table[s * width + none_receiver][bits & ~0b100]
+        for s in range(len(SENDER_CATEGORIES))
+        for r in range(width)
+        for bits in range(16)
+    )
+
+
 _TABLE1 = _lookup()
+_TABLE1_ARRAY = np.array(_TABLE1, dtype=np.int8)
+assert _none_is_never_read(_TABLE1), "_table1_cells reads stamps at index -1 for none"
 assert len(RECEIVER_CATEGORIES) == 5, "consensus() indexes _TABLE1 by s_cat * 5 + r_cat"
 _NOBODY = 1 << 62
 """Rank of "no winner" in tie-breaks: every robot outranks it."""
@@ -142,9 +164,13 @@ class TableArrays:
     """Tasks the table names a winner for."""
     winners_bytes: bytes
     bids_bytes: bytes
+    winners_list: tuple[int, ...]
+    bids_list: list[float]
+    """The winners and the bids (as floats), for the scalar loop to index."""
     exact: bool
-    """Every bid is a float, so comparing the float array is comparing the message
-    (an int bid -- legal on the wire -- may not survive the conversion exactly)."""
+    """Every bid is its float (a float, or an int the conversion keeps), so comparing
+    the float array is comparing the message (an int bid -- legal on the wire -- may
+    not survive the conversion exactly)."""
 
 
 _ARRAYS: dict[int, tuple[BidTable, TableArrays]] = {}
@@ -157,9 +183,11 @@ def table_arrays(msg: BidTable) -> TableArrays:
     entry = _ARRAYS.get(id(msg))
     if entry is not None and entry[0] is msg:
         return entry[1]
-    bids = np.array(msg.winning_bids, dtype=float)
-    stamps = np.array(msg.timestamps, dtype=float)
-    winners = np.array(msg.winners, dtype=np.int64)
+    n_tasks = len(msg.winners)
+    bids = np.fromiter(msg.winning_bids, dtype=float, count=n_tasks)
+    stamps = np.fromiter(msg.timestamps, dtype=float, count=len(msg.timestamps))
+    winners = np.fromiter(msg.winners, dtype=np.int64, count=n_tasks)
+    bids_list = bids.tolist()
     arrays = TableArrays(
         winners,
         bids,
@@ -168,7 +196,9 @@ def table_arrays(msg: BidTable) -> TableArrays:
         winners != NONE,
         winners.tobytes(),
         bids.tobytes(),
-        set(map(type, msg.winning_bids)) <= {float},
+        msg.winners,
+        bids_list,
+        bids_list == list(msg.winning_bids),
     )
     if len(_ARRAYS) >= _ARRAYS_KEPT:
         del _ARRAYS[next(iter(_ARRAYS))]  # oldest first
@@ -187,55 +217,102 @@ def consensus(
     """Table 1 and eq. (5) in place: exactly ``resolve`` + ``apply_actions`` for one
     receiver, evaluated only where the tables differ (see the module docstring).
 
-    The loop is ``table1_action`` written out (one call per task costs as much as
-    the rule itself); ``tests/test_sim.py`` holds both to ``resolve``.  Returns
-    whether any cell was updated or reset (winners or bids may have changed);
-    with ``unless_equal``, None -- and nothing done -- if the tables are equal in
-    value though not in bytes (-0.0 against 0.0: the caller's same-table case)."""
-    winners, bids, stamps = state.winners, state.winning_bids, state.timestamps
+    Few differing tasks: a scalar loop (``_table1_cells``); from ``VECTOR_CELLS``
+    on, numpy over the differing tasks (``_table1_vector``); ``tests/test_sim.py``
+    holds both to ``resolve``.  Returns whether any cell was updated or reset
+    (winners or bids may have changed); with ``unless_equal``, None -- and nothing
+    done -- if the tables are equal in value though not in bytes (-0.0 against
+    0.0: the caller's same-table case)."""
     differing = _differing(table, state)
-    acted = False
-    if differing.size:
-        cells = list(
-            zip(
-                differing.tolist(),
-                table.winners[differing].tolist(),
-                winners[differing].tolist(),
-                table.winning_bids[differing].tolist(),
-                bids[differing].tolist(),
-            )
-        )
-        if unless_equal and all(z_k == z_i and y_k == y_i for _, z_k, z_i, y_k, y_i in cells):
-            return None
-        s_i, s_k, k, i = stamps.tolist(), table.stamps, msg.sender, receiver
-        for j, z_k, z_i, y_k, y_i in cells:
-            s_cat = 0 if z_k == k else 1 if z_k == i else 3 if z_k == NONE else 2
-            if z_i == i:
-                r_cat = 0
-            elif z_i == k:
-                r_cat = 1
-            elif z_i == NONE:
-                r_cat = 4
-            elif z_i == z_k or s_cat != 2:
-                r_cat = 2
-            else:
-                r_cat = 3
-            m, n = (z_k if z_k > 0 else 0), (z_i if z_i > 0 else 0)
-            s_im, s_km = s_i[m], s_k[m]
-            outbids = y_k > y_i + BID_EPS or (
-                abs(y_k - y_i) <= BID_EPS
-                and (z_k if z_k >= 0 else _NOBODY) < (z_i if z_i >= 0 else _NOBODY)
-            )
-            bits = outbids | (s_km > s_im) << 1 | (s_k[n] > s_i[n]) << 2 | (s_im >= s_km) << 3
-            action = _TABLE1[s_cat * 5 + r_cat][bits]
-            if action == UPDATE:
-                bids[j], winners[j], acted = y_k, z_k, True
-            elif action == RESET:
-                bids[j], winners[j], acted = 0.0, NONE, True
-    elif unless_equal:
-        return None
-    np.maximum(stamps, table.timestamps, out=stamps)
+    if not differing.size:
+        acted: bool | None = None if unless_equal else False
+    elif differing.size >= VECTOR_CELLS:
+        acted = _table1_vector(receiver, msg.sender, state, table, differing, unless_equal)
+    else:
+        acted = _table1_cells(receiver, msg.sender, state, table, differing, unless_equal)
+    if acted is not None:
+        np.maximum(state.timestamps, table.timestamps, out=state.timestamps)
     return acted
+
+
+VECTOR_CELLS = 48
+"""Differing tasks from which numpy (a fixed ~35 calls) beats the scalar loop."""
+
+
+def _table1_cells(
+    i: int, k: int, state: BidState, table: TableArrays, differing: IntArray, unless_equal: bool
+) -> bool | None:
+    """Table 1 on the differing tasks, one by one: ``table1_action`` written out (one
+    call per task costs as much as the rule itself)."""
+    winners, bids = state.winners, state.winning_bids
+    tasks = differing.tolist()
+    receiver_winners, receiver_bids = winners[differing].tolist(), bids[differing].tolist()
+    pick = itemgetter(*tasks) if len(tasks) > 1 else lambda row: (row[tasks[0]],)
+    sender_winners, sender_bids = pick(table.winners_list), pick(table.bids_list)
+    if (
+        unless_equal
+        and list(sender_winners) == receiver_winners
+        and list(sender_bids) == receiver_bids
+    ):
+        return None
+    s_i, s_k, acted = state.timestamps.tolist(), table.stamps, False
+    none, eps, nobody, lookup, update, reset = NONE, BID_EPS, _NOBODY, _TABLE1, UPDATE, RESET
+    cells = zip(tasks, sender_winners, receiver_winners, sender_bids, receiver_bids)
+    for j, z_k, z_i, y_k, y_i in cells:
+        s_cat = 0 if z_k == k else 1 if z_k == i else 3 if z_k == none else 2
+        if z_i == i:
+            r_cat = 0
+        elif z_i == k:
+            r_cat = 1
+        elif z_i == none:
+            r_cat = 4
+        elif z_i == z_k or s_cat != 2:
+            r_cat = 2
+        else:
+            r_cat = 3
+        # "None" (-1) reads the last robot's stamps: Table 1 never reads a condition
+        # about a winner that is none, so the action does not depend on them.
+        s_im, s_km = s_i[z_k], s_k[z_k]
+        outbids = y_k > y_i + eps or (
+            abs(y_k - y_i) <= eps and (z_k if z_k >= 0 else nobody) < (z_i if z_i >= 0 else nobody)
+        )
+        bits = outbids | (s_km > s_im) << 1 | (s_k[z_i] > s_i[z_i]) << 2 | (s_im >= s_km) << 3
+        action = lookup[s_cat * 5 + r_cat][bits]
+        if action == update:
+            bids[j], winners[j], acted = y_k, z_k, True
+        elif action == reset:
+            bids[j], winners[j], acted = 0.0, none, True
+    return acted
+
+
+def _table1_vector(
+    i: int, k: int, state: BidState, table: TableArrays, differing: IntArray, unless_equal: bool
+) -> bool | None:
+    """``_table1_cells`` in numpy: the same categories, conditions and lookup, for all
+    differing tasks at once (cells are independent: each reads the stamps as they
+    were before the message).  "Nobody" ranks last in ties: -1 viewed as uint64 is
+    the largest rank."""
+    winners, bids, s_i, s_k = state.winners, state.winning_bids, state.timestamps, table.timestamps
+    z_k, z_i = table.winners[differing], winners[differing]
+    y_k, y_i = table.winning_bids[differing], bids[differing]
+    if unless_equal and (z_k == z_i).all() and (y_k == y_i).all():
+        return None
+    s_cat = np.where(z_k == k, 0, np.where(z_k == i, 1, np.where(z_k == NONE, 3, 2)))
+    other = np.where((z_i == z_k) | (s_cat != 2), 2, 3)
+    r_cat = np.where(z_i == i, 0, np.where(z_i == k, 1, np.where(z_i == NONE, 4, other)))
+    m, n = np.maximum(z_k, 0), np.maximum(z_i, 0)
+    s_im, s_km = s_i[m], s_k[m]
+    outbids = (y_k > y_i + BID_EPS) | (
+        (np.abs(y_k - y_i) <= BID_EPS) & (z_k.view(np.uint64) < z_i.view(np.uint64))
+    )
+    bits = outbids + 2 * (s_km > s_im) + 4 * (s_k[n] > s_i[n]) + 8 * (s_im >= s_km)
+    action = _TABLE1_ARRAY[s_cat * 5 + r_cat, bits]
+    update, reset = action == UPDATE, action == RESET
+    tasks = differing[update]
+    bids[tasks], winners[tasks] = y_k[update], z_k[update]
+    tasks = differing[reset]
+    bids[tasks], winners[tasks] = 0.0, NONE
+    return bool(update.any() or reset.any())
 
 
 def _differing(table: TableArrays, state: BidState) -> IntArray:
@@ -258,6 +335,12 @@ class MemoBidder(Bidder):
         super().__init__(fleet, robot, bundle_limit, gain)
         self._memo: dict[tuple[Any, ...], Bids] = {}
         self._memo_fleet: tuple[object, object] = (fleet.tasks, fleet.robots)
+
+    def message(self, now: float) -> BidTable:
+        """``Bidder.message``, validated on the arrays (``BidTable.of_arrays``)."""
+        state = self.state
+        state.timestamps[self.robot] = now
+        return BidTable.of_arrays(self.robot, state.winning_bids, state.winners, state.timestamps)
 
     def fleet_version(self) -> tuple[object, object]:
         return (self.fleet.tasks, self.fleet.robots)

@@ -26,6 +26,9 @@ import typing
 from collections.abc import Callable
 from typing import Any, TypeVar, dataclass_transform
 
+import numpy as np
+import numpy.typing as npt
+
 from consensus.errors import UsageError
 
 T = TypeVar("T")
@@ -116,18 +119,23 @@ def _wire_ints(values: tuple[Any, ...]) -> bool:
 
 
 def _finite_numbers(values: tuple[Any, ...]) -> bool:
-    """All ints in wire range or finite floats, checked in C-speed passes."""
+    """All ints in wire range or finite floats, checked in C-speed passes.
+
+    Floats only: their sum is finite only if every one is (an inf or nan makes
+    the sum inf or nan); a sum that overflows is checked item by item."""
     kinds = set(map(type, values))
     if not kinds <= {float, int}:
         return False
-    if int in kinds and not all(map(_is_finite_number, values)):
-        return False
-    return all(map(math.isfinite, values)) if float in kinds else True
+    if int in kinds:
+        return all(map(_is_finite_number, values))
+    return math.isfinite(sum(values)) or all(map(math.isfinite, values))
 
 
 def _exactly(kind: type[Any]) -> Callable[[Any], bool]:
     return lambda v: type(v) is kind
 
+
+_ARRAY_KINDS = (np.dtype(np.float64), np.dtype(np.int64), np.dtype(np.float64))
 
 INT_RANGE = (-(2**63), 2**64)
 """Integers msgpack can carry: signed 64-bit up to unsigned 64-bit."""
@@ -166,10 +174,52 @@ class BidTable:
     winners: tuple[int, ...]
     timestamps: tuple[float, ...]
 
+    @classmethod
+    def of_arrays(
+        cls,
+        sender: int,
+        winning_bids: npt.NDArray[np.float64],
+        winners: npt.NDArray[np.int64],
+        timestamps: npt.NDArray[np.float64],
+    ) -> BidTable:
+        """The table whose fields are these arrays' ``tolist()`` tuples, validated on the
+        arrays: a 1-D float64 array lists exactly Python floats and an int64 one exactly
+        Python ints in wire range, so finite bids and stamps and winners in the roster
+        (numpy, C speed) are the same rules as the field checks, item by item."""
+        kinds = (winning_bids.dtype, winners.dtype, timestamps.dtype)
+        if kinds != _ARRAY_KINDS or {winning_bids.ndim, winners.ndim, timestamps.ndim} != {1}:
+            raise UsageError(f"cbba.bids: expected 1-D float64, int64, float64 arrays, got {kinds}")
+        if type(sender) is not int or not (
+            np.isfinite(winning_bids).all() and np.isfinite(timestamps).all()
+        ):
+            raise UsageError("cbba.bids: a sender that is not an int, or a bid or stamp not finite")
+        _check_roster(sender, len(winning_bids), len(winners), len(timestamps))
+        if winners.size:
+            _check_winners(int(winners.min()), int(winners.max()), len(timestamps))
+        table = object.__new__(cls)
+        for name, value in (
+            ("sender", sender),
+            ("winning_bids", tuple(winning_bids.tolist())),
+            ("winners", tuple(winners.tolist())),
+            ("timestamps", tuple(timestamps.tolist())),
+        ):
+            object.__setattr__(table, name, value)
+        return table
+
     def _check(self) -> None:
-        if len(self.winning_bids) != len(self.winners):
-            raise UsageError("cbba.bids: winning_bids and winners differ in length")
-        if self.sender < 0 or self.sender >= len(self.timestamps):
-            raise UsageError(f"cbba.bids.sender: {self.sender} outside the robot roster")
-        if self.winners and (min(self.winners) < -1 or max(self.winners) >= len(self.timestamps)):
-            raise UsageError("cbba.bids.winners: a winner outside the robot roster")
+        winners = self.winners
+        lowest, highest = (min(winners), max(winners)) if winners else (0, 0)
+        _check_roster(self.sender, len(self.winning_bids), len(winners), len(self.timestamps))
+        _check_winners(lowest, highest, len(self.timestamps))
+
+
+def _check_roster(sender: int, n_bids: int, n_winners: int, n_robots: int) -> None:
+    if n_bids != n_winners:
+        raise UsageError("cbba.bids: winning_bids and winners differ in length")
+    if sender < 0 or sender >= n_robots:
+        raise UsageError(f"cbba.bids.sender: {sender} outside the robot roster")
+
+
+def _check_winners(lowest: int, highest: int, n_robots: int) -> None:
+    if lowest < -1 or highest >= n_robots:
+        raise UsageError("cbba.bids.winners: a winner outside the robot roster")

@@ -8,7 +8,9 @@ range graph whose radio range ``range_m`` is ``RANGE_MARGIN`` times the
 smallest radius that connects the robots (the longest edge of their Euclidean
 minimum spanning tree), so the graph is connected by construction; every
 directed link with a constant ``--latency-ms`` and Bernoulli ``--loss``; the
-simulator run to the virtual horizon ``--until`` with seed ``--seed``.
+simulator run to the virtual horizon ``--until`` with seed ``--seed``, and
+otherwise its defaults (``netsim.sim.SimConfig``: 100 ms ticks, robots that
+read their socket buffers in batches every ``receive_s`` = 20 ms).
 
 Reported (first table): ``converged`` and ``converged_at_s`` (virtual; the
 simulator's rule: live robots agree and nothing changed for the last

@@ -341,6 +341,7 @@ class Link:
         self._block_start: Mapping[str, Any] | None = None
         """The generator's state before the current block of uniforms (None: no block)."""
         self._blocks = _uniform_only(model)
+        self._inline = _inline(model)
 
     @property
     def model(self) -> LinkModel:
@@ -352,6 +353,7 @@ class Link:
         self._model = model
         self._bad = self._bad and model.burst is not None
         self._blocks = _uniform_only(model)
+        self._inline = _inline(model)
         if not self._blocks:
             self._generator()
 
@@ -376,6 +378,10 @@ class Link:
         self, frame: bytes, now: float, extra_loss: float = 0.0
     ) -> tuple[list[Fate], str | None]:
         """``transmit`` without the ``Delivery`` objects (the simulator's hot path)."""
+        if self._inline is not None and self._next_uniform + _MOST_DRAWS <= len(self._uniforms):
+            fates = self._send_inline(frame, now, extra_loss, self._inline)
+            if fates is not None:
+                return fates
         departed = now if self._model.bandwidth_kbps is None else self._serialise(len(frame), now)
         reason = self._loss_reason(extra_loss)
         if reason is not None:
@@ -385,6 +391,35 @@ class Link:
         if duplicated:
             copies.append(self._copy(frame, departed, duplicate=True))
         return copies, None
+
+    def _send_inline(
+        self, frame: bytes, now: float, extra_loss: float, hold_ms: tuple[float, float]
+    ) -> tuple[list[Fate], str | None] | None:
+        """``send`` on a link with a constant delay and nothing but Bernoulli draws, while
+        the block holds all a frame may take (``_MOST_DRAWS``): the same draws in the
+        same order, read from the block in place.  None (nothing consumed): a copy is
+        corrupted, which needs the generator; ``send`` then takes the general path."""
+        model, draws, index = self._model, self._uniforms, self._next_uniform
+        if draws[index] < model.loss:
+            self._next_uniform = index + 1
+            return [], "loss"
+        index += 1
+        if extra_loss > 0.0:
+            if draws[index] < extra_loss:
+                self._next_uniform = index + 1
+                return [], "loss_burst"
+            index += 1
+        copies = [False, True] if draws[index] < model.duplicate else [False]
+        index += 1
+        fates = []
+        for duplicate in copies:
+            delay_ms = hold_ms[0] + hold_ms[1] if draws[index] < model.reorder else hold_ms[0]
+            if draws[index + 1] < model.corrupt and frame:
+                return None
+            index += 2
+            fates.append((now + delay_ms / 1000.0, frame, duplicate, False))
+        self._next_uniform = index
+        return fates, None
 
     def _uniform(self) -> float:
         """The stream's next ``rng.random()``, from the current block if blocks are on."""
@@ -448,6 +483,20 @@ class Link:
             low, high = latency.parameters
             return low + (high - low) * self._uniform()  # exactly rng.uniform(low, high)
         return latency.sample_ms(self._generator())
+
+
+_MOST_DRAWS = 7
+"""Draws one frame takes at most on an inline link: loss, extra loss, duplicate, and
+reorder and corrupt for each of two copies."""
+
+
+def _inline(model: LinkModel) -> tuple[float, float] | None:
+    """(delay, reorder hold-back) in ms if ``Link._send_inline`` serves this model: a
+    constant delay, no jitter, burst or bandwidth; else None."""
+    simple = model.burst is None and model.bandwidth_kbps is None and model.jitter_ms == 0.0
+    if not (simple and model.latency.dist == "constant"):
+        return None
+    return (model.latency.parameters[0], model.reorder_extra_ms)
 
 
 def _uniform_only(model: LinkModel) -> bool:

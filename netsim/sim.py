@@ -12,8 +12,12 @@ phases.  Events:
   told; a robot that restarts later is told every task that has arrived);
 * ``tick``: a robot's periodic step (failure detector, rebroadcast), each robot
   on its own phase -- cores are stepped asynchronously, never in lock-step;
-* ``deliver``: a frame reaches a robot; it is decoded by the real wire codec the
-  caller hands in (``decode`` must raise ``PeerError`` on junk);
+* ``receive``: a CBBA robot reads its socket buffer (see "Batched receive"):
+  every copy that arrived since its last read is decoded by the real wire codec
+  the caller hands in (``decode`` must raise ``PeerError`` on junk);
+* ``deliver``: a frame reaches a robot whose core reads one message at a time
+  (the ledger's ``RobotNode``, a ``core_factory`` core without ``on_messages``,
+  or any robot with ``receive_s=None``), and is decoded and handled at once;
 * ``fault``: the schedule's next fault is applied (``netsim.faults``).
 
 Robots see only their local clock: virtual time scaled by their clock rate
@@ -22,8 +26,31 @@ restarted one starts empty.  A paused robot neither ticks nor processes; what
 reaches it waits and is processed when it resumes, as a stopped process's
 socket buffer would be.
 
+Batched receive
+---------------
+A robot process does not wake for each frame: the live agent
+(``swarm.agent``) polls its socket, takes every frame waiting, steps its core
+with each, and broadcasts once.  The simulator models that for cores with
+``on_messages`` (``AsyncBidder``): robot r reads its buffer at its receive
+instants ``phase_r + n * receive_s`` (``SimConfig.receive_s``, default 20 ms
+of virtual time; ``phase_r`` is its tick phase).  A copy that arrives at t is
+put in the buffer read at the first instant not before t -- one heap event per
+(robot, instant), not per copy -- and at that instant the copies are read in
+arrival order, decoded, counted ``delivered`` and handed over as one batch:
+Table 1 and release per table, as ``Bidder.receive`` does, then one rebuild
+and at most one broadcast (``AsyncBidder.on_messages``).  So a message waits
+up to ``receive_s`` after its link delivered it, as in a process that is busy
+or polling; the link's own delay is what ``measure_latency`` records.  A copy
+that arrived before the robot's current incarnation started (it was down, or
+the buffer died with it in a crash) is dropped "down" when the buffer is read;
+a paused robot's buffer keeps filling and is read as one batch on resume.
+Timing changes traces against per-frame delivery (``receive_s=None`` restores
+it); a run is still a pure function of its inputs and seed.
+
 Accounting: every frame offered to a link is ``sent``; it is then dropped (by
-reason: partition, loss, burst, loss_burst, down, malformed) or ``delivered``;
+reason: partition, loss, burst, loss_burst, down, malformed) or ``delivered``
+(when its robot reads it; copies on the wire, in a buffer not yet read, or at
+a paused robot when the run ends are ``in_flight``);
 ``duplicated`` counts extra copies, ``corrupted`` damaged copies (rejected by
 the codec's checksum and counted as dropped "malformed").  The trace is a
 list of JSON-able events (DESIGN §5) and ``trace_digest`` a SHA-256 over their
@@ -44,6 +71,7 @@ from __future__ import annotations
 import hashlib
 import heapq
 import json
+import math
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -54,7 +82,7 @@ import numpy as np
 
 from consensus.allocation import Allocation
 from consensus.async_cbba import AsyncBidder, AsyncConfig, Output
-from consensus.errors import PeerError
+from consensus.errors import PeerError, UsageError
 from consensus.fleet import Fleet
 from consensus.messages import BidTable
 from consensus.robot import NodeConfig, RobotNode
@@ -65,6 +93,8 @@ from netsim.storage import MemoryStorage
 
 Encode = Callable[[Any], bytes]
 Decode = Callable[[bytes], Any]
+Arrival = tuple[float, int, int, bytes, float]
+"""A copy waiting in a robot's socket buffer: (arrival, order, sender, frame, sent at)."""
 
 
 @dataclass(frozen=True)
@@ -79,6 +109,16 @@ class SimConfig:
     """Run the quorum ledger too (Raft + claims + leases), with this configuration."""
     check: bool = False
     """Check Raft's safety and the no-double-execution rule after every event."""
+    receive_s: float | None = 0.02
+    """Batched receive: a CBBA robot reads its socket buffer every ``receive_s`` virtual
+    seconds (on its own phase) and handles all it holds as one batch; None: each frame
+    is handled alone, the moment it arrives (see "Batched receive")."""
+
+    def __post_init__(self) -> None:
+        if self.receive_s is not None and not (
+            math.isfinite(self.receive_s) and self.receive_s > 0
+        ):
+            raise UsageError(f"receive_s: expected a positive number or None, got {self.receive_s}")
 
 
 @dataclass
@@ -166,6 +206,13 @@ class Simulator:
         self._links_quiet = True
         """No partition, flap or loss burst in the fault state: no link is cut or lossier."""
         self._every_message = config.ledger is not None or core_factory is not None
+        self.started_at = [0.0] * fleet.n_robots
+        """Virtual time each robot's current incarnation started."""
+        self.batching = [False] * fleet.n_robots
+        """Is each robot's core read in batches (``SimConfig.receive_s``, ``on_messages``)?"""
+        self.inbox: dict[tuple[int, int], list[Arrival]] = {}
+        """(robot, receive instant number) -> the copies that robot reads then."""
+        self._receive_phases: list[float] = self.phases.tolist()
 
     # -- the event loop ---------------------------------------------------------
     def run(self) -> SimResult:
@@ -177,6 +224,7 @@ class Simulator:
             self._push(fault.at, "fault", fault)
         handlers: dict[str, Callable[[Any], None]] = {
             "deliver": self._on_deliver,
+            "receive": self._on_receive,
             "tick": self._on_tick,
             "task": self._on_task,
             "start": self._on_start,
@@ -194,8 +242,10 @@ class Simulator:
             if observer is not None:
                 observer(self)
         self.now = self.config.until
-        self.traffic.in_flight = sum(1 for e in self.heap if e[2] == "deliver") + sum(
-            len(waiting) for waiting in self.paused if waiting
+        self.traffic.in_flight = (
+            sum(1 for e in self.heap if e[2] == "deliver")
+            + sum(len(waiting) for waiting in self.paused if waiting)
+            + sum(len(waiting) for waiting in self.inbox.values())
         )
         return self._result()
 
@@ -221,6 +271,7 @@ class Simulator:
                 gain=cfg.gain,
                 config=cfg.cbba,
                 known=self.arrived,
+                sole_writer=True,
             )
         voters = self.voters
         learners = tuple(r.id for r in self.fleet.robots if r.id not in voters)
@@ -242,7 +293,8 @@ class Simulator:
 
     def _on_start(self, robot: int) -> None:
         core = self._make_core(robot)
-        self.robots[robot] = core
+        self.robots[robot], self.started_at[robot] = core, self.now
+        self.batching[robot] = self.config.receive_s is not None and hasattr(core, "on_messages")
         self._perform(robot, core.on_start(self.local(robot)), changed=True)
         self._push(self.now + self.phases[robot], "tick", robot)
 
@@ -260,8 +312,10 @@ class Simulator:
         for robot, core in enumerate(self.robots):
             if core is not None and self.paused[robot] is None:
                 self._perform(robot, core.on_task(task, self.local(robot)))
+            elif isinstance(core, AsyncBidder):
+                core.know(task)  # the task source's message waits in its buffer
             elif core is not None:
-                core.bidder.known[task] = True  # the task source's message waits in its buffer
+                core.bidder.known[task] = True
 
     def _on_deliver(self, data: tuple[int, int, bytes, float]) -> None:
         dst, src, frame, sent_at = data
@@ -276,19 +330,63 @@ class Simulator:
             return
         self._receive(dst, src, frame)
 
-    def _receive(self, dst: int, src: int, frame: bytes) -> None:
+    def _read(self, dst: int, src: int, frame: bytes) -> Any:
+        """One frame as the robot reads it: its message (counted delivered), or None
+        when the codec rejects it (dropped "malformed")."""
         msg = self._decode_cache.get(frame)
         if msg is None:
             try:
                 msg = self._decoded(frame)
             except PeerError:
                 self._drop(src, dst, "malformed")
-                return
+                return None
+        self.traffic.delivered += 1
+        return msg
+
+    def _receive(self, dst: int, src: int, frame: bytes) -> None:
+        msg = self._read(dst, src, frame)
+        if msg is None:
+            return
         core = self.robots[dst]
         assert core is not None
-        self.traffic.delivered += 1
         if self._every_message or isinstance(msg, BidTable):
             self._perform(dst, core.on_message(msg, self.local(dst), self.ids[src]))
+
+    def _on_receive(self, key: tuple[int, int]) -> None:
+        """A robot reads its socket buffer: the copies that arrived since its last read,
+        in arrival order.  Copies that arrived before its current incarnation started
+        died with the old process (or reached no process): dropped "down"."""
+        dst, arrivals = key[0], self.inbox.pop(key)
+        arrivals.sort()
+        if self.config.measure_latency:
+            self.traffic.latencies.extend(at - sent_at for at, _, _, _, sent_at in arrivals)
+        core, born = self.robots[dst], self.started_at[dst]
+        frames = []
+        for at, _, src, frame, _ in arrivals:
+            if core is None or at < born:
+                self._drop(src, dst, "down")
+            else:
+                frames.append((src, frame))
+        buffered = self.paused[dst]
+        if buffered is not None:
+            buffered.extend(frames)
+        elif frames:
+            self._receive_batch(dst, frames)
+
+    def _receive_batch(self, dst: int, frames: Sequence[tuple[int, bytes]]) -> None:
+        """Decode every frame, then step the core once with all the tables
+        (``on_messages``), or once per message if it reads one at a time."""
+        read = ((src, self._read(dst, src, frame)) for src, frame in frames)
+        messages = [(src, msg) for src, msg in read if msg is not None]
+        core = self.robots[dst]
+        if self.batching[dst]:
+            tables = [msg for _, msg in messages if isinstance(msg, BidTable)]
+            if tables:
+                self._perform(dst, core.on_messages(tables, self.local(dst)))
+            return
+        for src, msg in messages:
+            if self.robots[dst] is not None and (self._every_message or isinstance(msg, BidTable)):
+                self._perform(dst, core.on_message(msg, self.local(dst), self.ids[src]))
 
     def _decoded(self, frame: bytes) -> Any:
         """``decode(frame)``, once per distinct frame: a broadcast reaches every
@@ -312,6 +410,7 @@ class Simulator:
             for src, _ in self.paused[robot] or []:
                 self._drop(src, robot, "down")  # a stopped process's buffer dies with it
             self.robots[robot], self.paused[robot] = None, None
+            self.batching[robot] = False
             self.storage[robot].crash()
             self.raft_checker.forget(self.fleet.robots[robot].id)
             self.last_change = self.now
@@ -335,6 +434,9 @@ class Simulator:
         core = self.robots[robot]
         if core is not None and hasattr(core, "on_resume"):
             self._perform(robot, core.on_resume(self.local(robot)))
+        if self.batching[robot]:
+            self._receive_batch(robot, waiting)
+            return
         for src, frame in waiting:
             if self.robots[robot] is not None:
                 self._receive(robot, src, frame)
@@ -391,8 +493,25 @@ class Simulator:
         for at, payload, duplicate, corrupted in copies:
             traffic.duplicated += duplicate
             traffic.corrupted += corrupted
+            if self.batching[dst]:
+                self._buffer(dst, robot, at, payload)
+                continue
             heapq.heappush(heap, (at, self.seq, "deliver", (dst, robot, payload, now)))
             self.seq += 1
+
+    def _buffer(self, dst: int, src: int, at: float, frame: bytes) -> None:
+        """Put a copy arriving at ``at`` in ``dst``'s socket buffer, to be read at the first
+        of its receive instants ``phase + n * receive_s`` not before ``at``."""
+        receive_s, phase = self.config.receive_s or 0.0, self._receive_phases[dst]
+        n = math.ceil((at - phase) / receive_s)
+        while phase + n * receive_s < at:  # rounding
+            n += 1
+        key = (dst, n)
+        waiting = self.inbox.get(key)
+        if waiting is None:
+            waiting = self.inbox[key] = []
+            self._push(phase + n * receive_s, "receive", key)
+        waiting.append((at, len(waiting), src, frame, self.now))
 
     def _drop(self, src: int, dst: int, reason: str) -> None:
         self.traffic.dropped[reason] += 1
@@ -480,6 +599,6 @@ def _robot_of(kind: str, data: Any) -> int | None:
     """The robot an event steps (None: a fault or task arrival, which may step many)."""
     if kind in ("start", "tick"):
         return int(data)
-    if kind == "deliver":
+    if kind in ("deliver", "receive"):
         return int(data[0])
     return None

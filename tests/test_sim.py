@@ -17,6 +17,7 @@ The stated bound: SETTLE_BOUND_S = 30 virtual seconds after the last heal.
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import networkx as nx
@@ -26,10 +27,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
+from consensus import cbba_fast
 from consensus.allocation import Allocation
 from consensus.async_cbba import AsyncBidder, Output
 from consensus.cbba import NONE, Bidder, BidState, apply_actions, resolve
 from consensus.cbba_fast import consensus, table1_action, table_arrays
+from consensus.errors import UsageError
 from consensus.messages import BidTable
 from experiments.baselines import optimal
 from netsim.faults import FaultSchedule, random_schedule
@@ -56,7 +59,7 @@ def per_step_invariants(limit):
     return observe
 
 
-def run(seed, n_robots, n_tasks, kind, limit, link, faults, until, observe=True):
+def run(seed, n_robots, n_tasks, kind, limit, link, faults, until, observe=True, **config):
     fleet = random_fleet(seed, n_robots, n_tasks, tight=False)
     graph = random_graph(seed, kind, fleet)
     sim = Simulator(
@@ -68,7 +71,7 @@ def run(seed, n_robots, n_tasks, kind, limit, link, faults, until, observe=True)
         seed=seed,
         link=link,
         faults=faults,
-        config=SimConfig(until=until),
+        config=SimConfig(until=until, **config),
         observer=per_step_invariants(limit) if observe else None,
     )
     return fleet, graph, sim.run()
@@ -188,6 +191,32 @@ def test_same_seed_same_trace_different_seed_different_trace():
     assert other.trace_digest != digests[0]
 
 
+def test_batched_receive_changes_timing_only_and_stays_deterministic():
+    """``receive_s`` moves when robots read their buffers: traces differ between
+    read quanta, never between runs of one; every run agrees and accounts."""
+    link = LinkModel.from_config({"latency_ms": 20, "loss": 0.2, "duplicate": 0.05})
+    faults = FaultSchedule.from_config(
+        [{"at": 1.0, "kind": "pause", "robot": "r2"}, {"at": 3.0, "kind": "resume", "robot": "r2"}],
+        [f"r{i}" for i in range(5)],
+    )
+    results = {
+        receive_s: [run(4, 5, 9, "grid", 2, link, faults, 25.0, receive_s=receive_s)[2]]
+        for receive_s in (None, 0.01, 0.1)
+    }
+    results[0.01].append(run(4, 5, 9, "grid", 2, link, faults, 25.0, receive_s=0.01)[2])
+    digests = {receive_s: {r.trace_digest for r in rs} for receive_s, rs in results.items()}
+    assert len(digests[0.01]) == 1, "same seed and quantum, same trace"
+    assert len(set().union(*digests.values())) == 3, "each quantum times reads its own way"
+    for rs in results.values():
+        assert rs[0].converged and accounted(rs[0].traffic) and not rs[0].allocation.conflicts
+
+
+def test_receive_s_must_be_positive():
+    for bad in (0.0, -0.01, math.inf, math.nan):
+        with pytest.raises(UsageError, match="receive_s"):
+            SimConfig(receive_s=bad)
+
+
 def test_delivered_delays_follow_the_configured_distribution():
     """KS test on one-way delays measured inside the simulator, in virtual time."""
     mu, sigma = math.log(40.0), 0.5
@@ -264,8 +293,9 @@ def test_garbage_and_corruption_are_counted_never_fatal():
     assert result.converged
 
 
+@pytest.mark.parametrize("receive_s", [None, 0.01, 0.25])
 @pytest.mark.parametrize("kind", ["pause", "crash"])
-def test_pause_and_crash_account_for_every_message(kind):
+def test_pause_and_crash_account_for_every_message(kind, receive_s):
     robots = ["r0", "r1", "r2"]
     second = {"pause": "resume", "crash": "restart"}[kind]
     faults = FaultSchedule.from_config(
@@ -273,8 +303,9 @@ def test_pause_and_crash_account_for_every_message(kind):
         robots,
     )
     link = LinkModel.from_config({"latency_ms": 20, "loss": 0.1})
-    _, _, result = run(9, 3, 6, "line", 2, link, faults, 25.0)
+    _, _, result = run(9, 3, 6, "line", 2, link, faults, 25.0, receive_s=receive_s)
     assert accounted(result.traffic)
+    assert result.traffic.dropped["down"] > 0 or kind == "pause"
     assert result.converged and set(result.live) == set(robots)
 
 
@@ -293,26 +324,34 @@ class PlainBidder(AsyncBidder):
         self.bidder.state.timestamps[robot] = now
 
     def on_message(self, msg, now, sender=""):
-        fleet = self.bidder.fleet
+        return self.on_messages([msg], now)
+
+    def on_messages(self, msgs, now):
+        """``Bidder.receive`` on every fresh table of the batch, in order; then one
+        full rebuild if any was received."""
+        stamps, before, received = self.state.timestamps.copy(), self._fingerprint(), False
         self.changed = False
+        for msg in msgs:
+            received = self._receive_plain(msg) or received
+        self._heard(self.state.timestamps > stamps, now)
+        return self._after_change(now, before) if received else Output()
+
+    def _receive_plain(self, msg):
+        fleet = self.bidder.fleet
         if len(msg.winners) != fleet.n_tasks or len(msg.timestamps) != fleet.n_robots:
-            return Output()
+            return False
         k = msg.sender
         if k == self.robot or msg.timestamps[k] < self.state.timestamps[k]:
-            return Output()
-        stamps = self.state.timestamps.copy()
+            return False
         same = msg.winners == tuple(self.state.winners.tolist()) and msg.winning_bids == tuple(
             self.state.winning_bids.tolist()
         )
         if same:
             np.maximum(self.state.timestamps, msg.timestamps, out=self.state.timestamps)
-            self._heard(self.state.timestamps > stamps, now)
-            return Output()
-        before = self._fingerprint()
+            return False
         self.bidder.known |= (np.asarray(msg.winners) != NONE) & ~self.closed
         self.bidder.receive(msg)
-        self._heard(self.state.timestamps > stamps, now)
-        return self._after_change(now, before)
+        return True
 
     def on_tick(self, now):
         before = self._fingerprint()
@@ -386,9 +425,10 @@ def table1_cases(draw):
     return receiver, mine, msg
 
 
+@pytest.mark.parametrize("vector_cells", [1, 10**9], ids=["numpy", "scalar"])
 @settings(max_examples=400, deadline=None)
 @given(table1_cases())
-def test_sparse_table1_is_exactly_resolve_and_apply(case):
+def test_sparse_table1_is_exactly_resolve_and_apply(vector_cells, case):
     receiver, mine, msg = case
     rows = BidState(
         mine.winning_bids[None, :].copy(),
@@ -397,10 +437,31 @@ def test_sparse_table1_is_exactly_resolve_and_apply(case):
     )
     incoming = BidState.of(msg)
     apply_actions(rows, resolve(np.array([receiver]), rows, msg.sender, incoming), incoming)
-    consensus(receiver, mine, msg, table_arrays(msg))
+    twin = BidState(mine.winning_bids.copy(), mine.winners.copy(), mine.timestamps.copy())
+    with vector_from(vector_cells):
+        consensus(receiver, mine, msg, table_arrays(msg))
+        unless = consensus(receiver, twin, msg, table_arrays(msg), unless_equal=True)
     assert mine.winners.tolist() == rows.winners[0].tolist()
     assert mine.winning_bids.tobytes() == rows.winning_bids[0].tobytes()
     assert mine.timestamps.tolist() == rows.timestamps[0].tolist()
+    equal = msg.winners == tuple(twin.winners.tolist()) and msg.winning_bids == tuple(
+        twin.winning_bids.tolist()
+    )
+    if unless is None:  # equal in value: nothing done
+        assert equal
+    else:
+        assert twin.winning_bids.tobytes() == mine.winning_bids.tobytes()
+        assert twin.winners.tolist() == mine.winners.tolist()
+
+
+@contextlib.contextmanager
+def vector_from(cells):
+    """Run Table 1 in numpy from ``cells`` differing tasks on (1: always)."""
+    kept, cbba_fast.VECTOR_CELLS = cbba_fast.VECTOR_CELLS, cells
+    try:
+        yield
+    finally:
+        cbba_fast.VECTOR_CELLS = kept
 
 
 def test_every_table1_cell_in_scalar_form_matches_the_table():
@@ -435,8 +496,9 @@ def test_every_table1_cell_in_scalar_form_matches_the_table():
                     assert got == expected, (s_cat, r_cat, y_k, y_i, s_k)
 
 
+@pytest.mark.parametrize("receive_s", [None, SimConfig().receive_s, 0.2])
 @pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, 5])
-def test_the_fast_core_gives_the_plain_cores_trace(seed):
+def test_the_fast_core_gives_the_plain_cores_trace(seed, receive_s):
     """Same seed, same everything: fast paths change the cost, never a decision."""
     rng = np.random.default_rng(seed)
     n_robots, n_tasks, limit = int(rng.integers(3, 8)), int(rng.integers(2, 14)), 1 + seed % 3
@@ -464,13 +526,13 @@ def test_the_fast_core_gives_the_plain_cores_trace(seed):
             seed=seed,
             link=link,
             faults=faults,
-            config=SimConfig(until=40.0, gain=gain),
+            config=SimConfig(until=40.0, gain=gain, receive_s=receive_s),
             core_factory=factory,
         ).run()
         for factory in (None, plain_cores(limit, gain))
     ]
     fast, plain = results
-    assert fast.trace_digest == plain.trace_digest, f"seed={seed}"
+    assert fast.trace_digest == plain.trace_digest, f"seed={seed} receive_s={receive_s}"
     assert fast.allocation.paths == plain.allocation.paths
     assert (fast.converged, fast.converged_at_s) == (plain.converged, plain.converged_at_s)
     assert fast.traffic.as_dict() == plain.traffic.as_dict()
@@ -503,7 +565,8 @@ odd_bid = st.sampled_from([0.0, -0.0, 0, 1, 2**53 + 1, 0.5, 3.0, 3.0 + 4e-6, 40.
 @st.composite
 def core_scripts(draw):
     """A fleet and a script of steps for one core: peers' tables (with int and -0.0
-    bids, stale stamps), ticks, task arrivals, and a claim closing a task."""
+    bids, stale stamps), alone or in batches, ticks, task arrivals, and a claim
+    closing a task."""
     seed, n_robots, n_tasks = (
         draw(st.integers(0, 999)),
         draw(st.integers(2, 4)),
@@ -511,32 +574,32 @@ def core_scripts(draw):
     )
     steps = []
     for t in range(draw(st.integers(1, 25))):
-        kind = draw(st.sampled_from(["table", "table", "table", "tick", "task", "close"]))
+        kind = draw(st.sampled_from(["table", "table", "table", "batch", "tick", "task", "close"]))
         if kind == "table":
-            sender = draw(st.integers(1, n_robots - 1))
-            winners = draw(
-                st.lists(st.integers(-1, n_robots - 1), min_size=n_tasks, max_size=n_tasks)
-            )
-            bids = draw(st.lists(odd_bid, min_size=n_tasks, max_size=n_tasks))
-            stamps = draw(
-                st.lists(
-                    st.sampled_from([0.0, t / 4, t / 4 + 1.0]), min_size=n_robots, max_size=n_robots
-                )
-            )
-            steps.append(
-                (
-                    "table",
-                    BidTable(
-                        sender=sender,
-                        winning_bids=tuple(bids),
-                        winners=tuple(winners),
-                        timestamps=tuple(stamps),
-                    ),
-                )
-            )
+            steps.append(("table", draw(tables(n_robots, n_tasks, t))))
+        elif kind == "batch":  # what a robot's socket buffer holds when it reads it
+            batch = draw(st.lists(tables(n_robots, n_tasks, t), min_size=0, max_size=4))
+            steps.append(("batch", tuple(batch)))
         else:
             steps.append((kind, draw(st.integers(0, n_tasks - 1))))
     return seed, n_robots, n_tasks, steps
+
+
+@st.composite
+def tables(draw, n_robots, n_tasks, t):
+    """A peer's table at step ``t``, with int and -0.0 bids and stale stamps."""
+    sender = draw(st.integers(1, n_robots - 1))
+    winners = draw(st.lists(st.integers(-1, n_robots - 1), min_size=n_tasks, max_size=n_tasks))
+    bids = draw(st.lists(odd_bid, min_size=n_tasks, max_size=n_tasks))
+    stamps = draw(
+        st.lists(st.sampled_from([0.0, t / 4, t / 4 + 1.0]), min_size=n_robots, max_size=n_robots)
+    )
+    return BidTable(
+        sender=sender,
+        winning_bids=tuple(bids),
+        winners=tuple(winners),
+        timestamps=tuple(stamps),
+    )
 
 
 @settings(max_examples=300, deadline=None)
@@ -553,6 +616,8 @@ def test_the_fast_core_steps_exactly_like_the_plain_one(script, gain):
         for c, core in enumerate(cores):
             if kind == "table":
                 outs[c] = core.on_message(arg, now)
+            elif kind == "batch":
+                outs[c] = core.on_messages(arg, now)
             elif kind == "tick":
                 outs[c] = core.on_tick(now + 9.0 * (arg % 2))  # sometimes past the timeout
             elif kind == "task":
@@ -573,6 +638,40 @@ def test_the_fast_core_steps_exactly_like_the_plain_one(script, gain):
         assert fast.heard_at.tolist() == plain.heard_at.tolist(), where
         assert fast.suspected.tolist() == plain.suspected.tolist(), where
         assert outs[0].broadcast == outs[1].broadcast, where
+
+
+def test_a_batch_releases_after_each_table_as_bidder_receive_does():
+    """Robot 0 holds [a, b]; one table outbids it on a, the next names a low bidder on
+    b.  Released after the first (as ``Bidder.receive`` releases), b is free and the
+    second's winner takes it (Table 1: sender / none, update) until robot 0's rebuild
+    bids on b again; the plain core (``Bidder.receive`` per table) is the reference."""
+    fleet = random_fleet(2, 3, 4, tight=False)
+    known = np.ones(4, dtype=bool)
+    cores = [kind(fleet, 0, 2, 0.0, known=known) for kind in (AsyncBidder, PlainBidder)]
+    for core in cores:
+        core.on_start(0.0)
+    first, then = cores[0].bidder.bundle
+    assert len(cores[0].bidder.bundle) == 2, "fixture: robot 0 holds two tasks"
+    bids, winners = cores[0].state.winning_bids.tolist(), cores[0].state.winners.tolist()
+
+    def table(sender, task, bid):
+        row_bids, row_winners = list(bids), list(winners)
+        row_bids[task], row_winners[task] = bid, sender
+        return BidTable(
+            sender=sender,
+            winning_bids=tuple(row_bids),
+            winners=tuple(row_winners),
+            timestamps=(0.0, 1.0, 1.0),
+        )
+
+    batch = (table(1, first, bids[first] + 10.0), table(2, then, bids[then] / 2))
+    for core in cores:
+        core.on_messages(batch, 1.0)
+    fast, plain = cores
+    assert fast.state.winners.tolist() == plain.state.winners.tolist()
+    assert fast.state.winners[first] == 1
+    assert fast.state.winning_bids.tobytes() == plain.state.winning_bids.tobytes()
+    assert (fast.bidder.bundle, fast.bidder.path) == (plain.bidder.bundle, plain.bidder.path)
 
 
 @pytest.mark.parametrize(

@@ -33,6 +33,7 @@ import zlib
 from typing import Any
 
 import msgpack
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
@@ -662,3 +663,67 @@ def test_validation_refuses_an_int_too_large_for_a_float_field() -> None:
 def test_malformed_message_is_a_peer_error_not_a_usage_error() -> None:
     assert issubclass(MalformedMessage, PeerError)
     assert not issubclass(MalformedMessage, UsageError)
+
+
+# -- BidTable.of_arrays: the broadcast table, validated on its arrays --------------------
+def _arrays(msg: BidTable) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return (
+        np.array(msg.winning_bids, dtype=np.float64),
+        np.array(msg.winners, dtype=np.int64),
+        np.array(msg.timestamps, dtype=np.float64),
+    )
+
+
+@FUZZ
+@given(bid_tables())
+def test_of_arrays_is_the_table_of_the_arrays_lists(msg: BidTable) -> None:
+    bids, winners, stamps = _arrays(msg)
+    made = BidTable.of_arrays(msg.sender, bids, winners, stamps)
+    assert made == BidTable(
+        sender=msg.sender,
+        winning_bids=tuple(bids.tolist()),
+        winners=tuple(winners.tolist()),
+        timestamps=tuple(stamps.tolist()),
+    )
+    assert {type(v) for v in made.winning_bids + made.timestamps} <= {float}
+    assert {type(v) for v in made.winners} <= {int}
+    assert wire.decode(wire.encode(made)) == made
+
+
+def _bad_arrays() -> list[Any]:
+    good = (0, np.array([1.0, 2.0]), np.array([0, -1]), np.array([0.0, 1.0]))
+
+    def spoil(at: int, value: Any) -> tuple[Any, ...]:
+        return tuple(value if n == at else v for n, v in enumerate(good))
+
+    return [
+        pytest.param(spoil(1, np.array([1.0, math.nan])), id="bid-nan"),
+        pytest.param(spoil(3, np.array([0.0, -math.inf])), id="stamp-inf"),
+        pytest.param(spoil(2, np.array([0, -2])), id="winner-below-none"),
+        pytest.param(spoil(2, np.array([0, 2])), id="winner-outside-roster"),
+        pytest.param(spoil(2, np.array([0])), id="bids-winners-length-differ"),
+        pytest.param(spoil(0, 2), id="sender-outside-roster"),
+        pytest.param(spoil(0, -1), id="sender-negative"),
+        pytest.param(spoil(0, True), id="sender-bool"),
+        pytest.param(spoil(0, np.int64(0)), id="sender-numpy-int"),
+        pytest.param(spoil(1, np.array([1.0, 2.0], dtype=np.float32)), id="bids-float32"),
+        pytest.param(spoil(2, np.array([0, -1], dtype=np.int32)), id="winners-int32"),
+        pytest.param(spoil(1, np.array([1.0, 2.0], dtype=object)), id="bids-object"),
+        pytest.param(spoil(3, np.zeros((1, 2))), id="stamps-2d"),
+    ]
+
+
+@pytest.mark.parametrize("fields", _bad_arrays())
+def test_of_arrays_refuses_what_the_field_checks_refuse(fields: tuple[Any, ...]) -> None:
+    with pytest.raises(UsageError, match="cbba.bids"):
+        BidTable.of_arrays(*fields)
+
+
+def test_finite_floats_whose_sum_overflows_are_finite() -> None:
+    """The float check sums first (an inf or nan makes the sum non-finite); a sum that
+    overflows from finite floats must fall back to the item-by-item check."""
+    huge = (1e308, 1e308, -1e308)
+    assert BidTable(sender=0, winning_bids=huge, winners=(0, 0, 0), timestamps=(0.0,))
+    for bad in (math.inf, -math.inf, math.nan):
+        with pytest.raises(UsageError):
+            BidTable(sender=0, winning_bids=(*huge, bad), winners=(0,) * 4, timestamps=(0.0,))
