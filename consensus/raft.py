@@ -386,7 +386,7 @@ class RaftNode(NodeState):
         """Send what ``peer`` lacks from next_index on (see Tracker.next_message)."""
         limit = self._config.max_entries_per_msg
         msg = self._state.progress.next_message(
-            peer, self._log, self._term, self._commit, limit, urgency
+            peer, self._log, self._term, self._commit, limit, urgency, self._config.resend_every
         )
         if msg is not None:
             self._send(peer, msg)

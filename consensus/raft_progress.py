@@ -9,9 +9,12 @@ decisions: which AppendEntries or InstallSnapshot to send a peer (§5.3, §7),
 the highest index a quorum of voters stores (commit candidate, §5.3), and
 whether a quorum was heard from during the last election timeout (CheckQuorum,
 thesis §6.2).  Flow control is deliberately simple: a peer has at most one
-unacknowledged append outside heartbeats (``inflight``); each heartbeat resends
-from ``next``, which also repairs losses.  A snapshot is resent at most once
-per CheckQuorum round.
+unacknowledged append outside heartbeats (``inflight``); a heartbeat resends
+from ``next``, which also repairs losses -- while an append is unacknowledged,
+only every ``resend_every``-th heartbeat does (the others are skipped), since
+an append of up to ``max_entries_per_msg`` entries resent on every heartbeat
+to a slow peer is most of a large fleet's replication traffic.  A snapshot is
+resent at most once per CheckQuorum round.
 
 Invariants: ``match < next``; ``match`` never decreases while one leader term
 lasts; only voters count toward a quorum (learners never do).
@@ -35,6 +38,7 @@ class Progress:
     active: bool = True  # heard from in the current CheckQuorum round
     inflight: bool = False  # an append/snapshot is unacknowledged: only heartbeats resend
     sent_commit: int = 0  # the leader_commit of the last append sent
+    skipped: int = 0  # heartbeats skipped while the current append is unacknowledged
 
 
 class Tracker:
@@ -79,7 +83,14 @@ class Tracker:
         return True
 
     def next_message(
-        self, peer: str, log: RaftLog, term: int, commit: int, limit: int, urgency: str
+        self,
+        peer: str,
+        log: RaftLog,
+        term: int,
+        commit: int,
+        limit: int,
+        urgency: str,
+        resend_every: int = 1,
     ) -> RaftMessage | None:
         """What to send ``peer`` now, if anything; marks it in flight.
 
@@ -96,6 +107,11 @@ class Tracker:
             return InstallSnapshot(term=term, snapshot=log.snapshot)
         if pr.inflight and urgency != "heartbeat":
             return None
+        if pr.inflight:  # a heartbeat while unacknowledged: a retransmission, now and then
+            pr.skipped += 1
+            if pr.skipped < resend_every:
+                return None
+        pr.skipped = 0
         entries = log.slice(pr.next, min(log.last_index, pr.next - 1 + limit))
         if not entries and urgency == "data":
             return None

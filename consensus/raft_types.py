@@ -40,6 +40,9 @@ class RaftConfig:
     election_ticks: int = 10
     heartbeat_ticks: int = 1
     learner_heartbeat_every: int = 1
+    resend_every: int = 1
+    """While an append to a peer is unacknowledged, every n-th heartbeat resends it
+    (the others to that peer are skipped; keep it below ``election_ticks``)."""
     """Learners get every n-th heartbeat only.  They never campaign, so a heartbeat
     is for them only a retransmission and a commit carrier, and new entries and
     commits reach them at once anyway; with many learners the leader's fan-out
@@ -55,6 +58,8 @@ class RaftConfig:
             raise UsageError(f"RaftConfig.election_ticks: must be >= 2, got {self.election_ticks}")
         if not 1 <= self.heartbeat_ticks < self.election_ticks:
             raise UsageError("RaftConfig.heartbeat_ticks: must be in [1, election_ticks)")
+        if not 1 <= self.resend_every < self.election_ticks:
+            raise UsageError("RaftConfig.resend_every: must be in [1, election_ticks)")
         if self.learner_heartbeat_every < 1:
             raise UsageError("RaftConfig.learner_heartbeat_every: must be >= 1")
         if self.max_entries_per_msg < 1:

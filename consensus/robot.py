@@ -136,7 +136,9 @@ class NodeConfig:
     """Work starts by driving to the task (a world process moves the robot): the
     task's duration counts from ``arrived``.  False: the work is the duration alone."""
     raft: RaftConfig = field(
-        default_factory=lambda: RaftConfig(election_ticks=10, learner_heartbeat_every=5)
+        default_factory=lambda: RaftConfig(
+            election_ticks=10, learner_heartbeat_every=5, resend_every=3
+        )
     )
     bugs: LedgerBugs = field(default_factory=LedgerBugs)
 

@@ -602,6 +602,21 @@ def test_learners_get_every_nth_heartbeat_and_every_new_entry_at_once() -> None:
     assert {s.to for s in n.propose(b"x").messages} == {"2", "3", "4", "5"}
 
 
+def test_an_unacknowledged_append_is_resent_on_every_nth_heartbeat_only() -> None:
+    """``resend_every``: while "2" has not answered, heartbeats to it are skipped but
+    every n-th, which resends the entries; "3", up to date, hears every heartbeat."""
+    n = win(node(resend_every=3))
+    ack(n, "3", n.last_index)
+    ack(n, "2", n.last_index)
+    n.propose(b"x")
+    ack(n, "3", n.last_index)
+    to_2 = [sent(n.tick(), AppendEntries) for _ in range(6)]
+    resent = [[m for to, m in beat if to == "2"] for beat in to_2]
+    assert [len(r) for r in resent] == [0, 0, 1, 0, 0, 1]
+    assert all(m.entries and m.entries[-1].command == b"x" for r in resent for m in r)
+    assert all(any(to == "3" for to, _ in beat) for beat in to_2)
+
+
 def test_learner_replicates_but_does_not_count_toward_a_quorum() -> None:
     n = win(node(learners=["4"]))
     assert n.progress.keys() == {"2", "3", "4"}
