@@ -355,10 +355,8 @@ class RaftNode(NodeState):
             self._heartbeat_elapsed = 0
             self._heartbeats += 1
             to_learners = self._heartbeats % self._config.learner_heartbeat_every == 0
-            learners = set(self._membership.learners)
-            for peer in sorted(self._state.progress.peers):
-                if to_learners or peer not in learners:
-                    self._send_append(peer, "heartbeat")
+            skip = frozenset() if to_learners else frozenset(self._membership.learners)
+            self._broadcast_append("heartbeat", skip)
 
     def _check_quorum(self) -> bool:
         """Thesis §6.2: step down unless a quorum was heard from in the last timeout."""
@@ -378,9 +376,10 @@ class RaftNode(NodeState):
         self._maybe_commit()
         self._broadcast_append()
 
-    def _broadcast_append(self, urgency: str = "data") -> None:
+    def _broadcast_append(self, urgency: str = "data", skip: frozenset[str] = frozenset()) -> None:
         for peer in sorted(self._state.progress.peers):
-            self._send_append(peer, urgency)
+            if peer not in skip:
+                self._send_append(peer, urgency)
 
     def _send_append(self, peer: str, urgency: str = "data") -> None:
         """Send what ``peer`` lacks from next_index on (see Tracker.next_message)."""
