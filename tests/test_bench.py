@@ -197,7 +197,8 @@ def test_live_three_robots_commit_every_claim_and_leave_no_process(capsys, monke
     assert row["committed"] == "6/6" and row["all_committed"] == "True"
     assert row["violations"] == "0"
     assert 0 < float(row["p50_ms"]) <= float(row["p95_ms"])
-    assert float(row["all_claims_s"]) * 1e3 >= float(row["p95_ms"])
+    # the last claim bounds p95; the table prints all_claims_s to 3 decimals (0.5 ms)
+    assert float(row["all_claims_s"]) * 1e3 + 0.5 >= float(row["p95_ms"])
     assert float(row["msgs_per_s"]) > 0 and float(row["rss_mb_max"]) > 0
     assert float(row["cpu_s_mean"]) > 0 and float(row["cpu_s_reaped"]) > 0
     assert ratios[0]["all_claims_s_vs_base"] == "1.000"
