@@ -18,7 +18,13 @@ changes is *when* they run and what a timestamp means.
   its last broadcast is at least ``holdoff_s`` old, else at the first tick
   after that (changes arriving in a burst are coalesced into one message;
   without it one task arrival sets off a storm of near-identical tables).
-  Periodic rebroadcast every ``rebroadcast_s`` repairs losses.
+  Periodic rebroadcast every ``rebroadcast_s`` repairs losses.  It carries no
+  change (``Output.repair``), so with ``repair_fanout`` the driver sends it to
+  only that many neighbours drawn at random (``netsim.topology.repair_targets``):
+  news is relayed -- every table carries all the stamps and winners its sender
+  holds -- so a loss is still repaired by whoever hears the news first, while a
+  quiet fleet sends N x fanout frames a period rather than N x degree (at 100
+  robots on a full mesh, 9,900 a period).  Changes always go to every neighbour.
 * Failure detector: if ``s_im`` has not advanced for ``failure_timeout_s`` on
   this robot's clock, robot m is suspected: every task it is believed to win
   is reset here and re-auctioned.  Table 1 cannot bring the dead claim back,
@@ -75,10 +81,15 @@ class AsyncConfig:
     falsely suspected with probability 0.5**16 per period (property tests run
     up to 50 % loss); a dead robot's tasks are re-auctioned after 8 s."""
     holdoff_s: float = 0.1
+    repair_fanout: int | None = None
+    """Neighbours a periodic rebroadcast goes to, drawn at random (None: all)."""
 
     def __post_init__(self) -> None:
         if not (0 <= self.holdoff_s < self.rebroadcast_s < self.failure_timeout_s):
             raise UsageError("need 0 <= holdoff_s < rebroadcast_s < failure_timeout_s")
+        fanout = self.repair_fanout
+        if fanout is not None and (type(fanout) is not int or fanout < 1):
+            raise UsageError(f"repair_fanout: expected a positive int or None, got {fanout!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -87,13 +98,16 @@ class Output:
 
     ``persist``: Raft ``Ready``s to make durable first; ``sends``: unicast
     ``(robot id, message)``; ``broadcast``: a CBBA table for every neighbour;
-    ``events``: trace events (DESIGN §5) without ``t`` and ``robot``.
+    ``events``: trace events (DESIGN §5) without ``t`` and ``robot``;
+    ``repair``: the broadcast is a periodic rebroadcast, no change in it (see
+    ``AsyncConfig.repair_fanout``).
     """
 
     broadcast: BidTable | None = None
     sends: tuple[tuple[str, Any], ...] = ()
     persist: tuple[Any, ...] = ()
     events: tuple[dict[str, Any], ...] = ()
+    repair: bool = False
 
 
 _NOTHING = Output()
@@ -253,8 +267,11 @@ class AsyncBidder:
 
     def _due(self, now: float) -> Output:
         """The held-off change, or the periodic rebroadcast, if its time has come."""
-        due = self.config.holdoff_s if self.pending else self.config.rebroadcast_s
-        return self._broadcast(now) if now - self.last_broadcast >= due else _NOTHING
+        if self.pending:
+            due, repair = self.config.holdoff_s, False
+        else:
+            due, repair = self.config.rebroadcast_s, True
+        return self._broadcast(now, repair) if now - self.last_broadcast >= due else _NOTHING
 
     def _suspect(self, robot: int) -> None:
         """Forget every claim of a robot we have not heard of for too long."""
@@ -309,10 +326,10 @@ class AsyncBidder:
         can_win = bidder.known[changed] & (bids > 0) & beats(bids, me, *rivals)
         return None if np.count_nonzero(can_win) else inputs  # as Bidder._best_task decides
 
-    def _broadcast(self, now: float) -> Output:
+    def _broadcast(self, now: float, repair: bool = False) -> Output:
         self.last_broadcast, self.pending = now, False
         self.heard_at[self.robot] = now
-        return Output(self.bidder.message(now))
+        return Output(self.bidder.message(now), repair=repair)
 
     def _fingerprint(self) -> Fingerprint:
         return (

@@ -60,7 +60,7 @@ entry in order, for the simulator's Raft checker.
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -101,8 +101,10 @@ Decode = Callable[[bytes], Any]
 Travel = Callable[[Task], tuple[FloatArray, FloatArray]]
 """A new task's distances: from every robot, and to every catalogue entry."""
 
-IN_FLIGHT_PRUNE = 256
-"""``in_flight`` drops committed entries when it grows past this."""
+IN_FLIGHT_PRUNE = 1024
+"""``in_flight`` grows to this, then keeps the uncommitted entries and the last half
+as many committed ones (retries come every ``retry_s``; older commits are applied
+everywhere that is not far behind)."""
 
 RESUME_PERCENT = 80.0
 """A charging robot bids again once its battery is back to this."""
@@ -200,9 +202,9 @@ class RobotNode:
         self.latencies: list[tuple[str, float]] = []
         """(purpose kind, local seconds from first submission to applied), own commands."""
         self.in_flight: dict[bytes, tuple[int, int]] = {}
+        """Leader only: command -> (term, log index) of its proposal (``_propose``)."""
         self.renewal_batch: dict[str, Renew] = {}
         """Leader only: the Renews received since the last tick, by robot."""
-        """Leader only: command -> (term, log index) of its uncommitted proposal."""
         self.last_renew = -np.inf
         self.stopped = False
         self._out = _Collector()
@@ -253,14 +255,23 @@ class RobotNode:
         if isinstance(msg, EStop):
             return self.emergency_stop(msg.origin, now)
         if isinstance(msg, BidTable):
-            self._relay(self.cbba.on_message(msg, now))
-            self._heard_table(msg, now)
-            if not self.stopped:
-                self._claim_duties(now)
-        elif isinstance(msg, Forward):
+            return self.on_tables((msg,), now)
+        if isinstance(msg, Forward):
             self._propose_encoded(msg.command, now)
         elif sender:
             self._ready(self.raft.step(sender, msg), now)
+        return self._flush()
+
+    def on_tables(self, tables: Sequence[BidTable], now: float) -> Output:
+        """CBBA tables read together (a driver's socket batch): Table 1 with each in
+        order, then one rebuild, one claim check and at most one broadcast
+        (``AsyncBidder.on_messages``) -- the same result as one table at a time when
+        the batch is one table."""
+        self._relay(self.cbba.on_messages(tables, now))
+        for table in tables:
+            self._heard_table(table, now)
+        if not self.stopped:
+            self._claim_duties(now)
         return self._flush()
 
     def on_tick(self, now: float) -> Output:
@@ -332,9 +343,11 @@ class RobotNode:
         bytes would otherwise reach every replica's log.  A Renew waits for the
         tick's ``Renewals`` batch (``_flush_renewals``).  Any other command is
         proposed once per term: a retry of a command this leader already appended
-        and has not committed yet is dropped, so slow commits under load do not
-        fill the log with copies (the retry still matters after a leader change:
-        a new term has a new ``in_flight``)."""
+        -- committed or not -- is dropped, so slow commits under load do not fill
+        the log with copies.  Its sender retries because it has not *applied* the
+        command yet, which the log already brings it (at 100 robots the log held
+        708 claims for 200 tasks).  The retry still matters after a
+        leader change: a new term has a new ``in_flight``."""
         if self.raft.role != "leader":
             return  # the sender retries; it will learn the new leader from heartbeats
         try:
@@ -349,7 +362,7 @@ class RobotNode:
             self.renewal_batch[command.robot] = command
             return
         term, index = self.in_flight.get(data, (-1, -1))
-        if term == self.raft.term and index > self.raft.commit_index:
+        if term == self.raft.term:
             self.counts["retries_deduplicated"] += 1
             return
         self._propose(data, now)
@@ -360,8 +373,8 @@ class RobotNode:
         except NotLeader:
             return
         if len(self.in_flight) > IN_FLIGHT_PRUNE:
-            commit = self.raft.commit_index
-            self.in_flight = {d: ti for d, ti in self.in_flight.items() if ti[1] > commit}
+            oldest = self.raft.commit_index - IN_FLIGHT_PRUNE // 2
+            self.in_flight = {d: ti for d, ti in self.in_flight.items() if ti[1] > oldest}
         self.in_flight[data] = (self.raft.term, self.raft.last_index)
         self._ready(ready, now)
 
@@ -629,13 +642,17 @@ class RobotNode:
     def _relay(self, out: Output) -> None:
         if out.broadcast is not None:
             self._out.broadcast = out.broadcast
+            self._out.changes |= not out.repair
 
     def _event(self, event: str, **fields: Any) -> None:
         self._out.events.append({"event": event, **fields})
 
     def _flush(self) -> Output:
         out, self._out = self._out, _Collector()
-        return Output(out.broadcast, tuple(out.sends), tuple(out.persist), tuple(out.events))
+        repair = out.broadcast is not None and not out.changes
+        return Output(
+            out.broadcast, tuple(out.sends), tuple(out.persist), tuple(out.events), repair
+        )
 
     @property
     def changed(self) -> bool:
@@ -653,6 +670,8 @@ class RobotNode:
 @dataclass
 class _Collector:
     broadcast: BidTable | None = None
+    changes: bool = False
+    """Some broadcast relayed here was not a repair: the one sent is not either."""
     sends: list[tuple[str, Any]] = field(default_factory=list)
     persist: list[Ready] = field(default_factory=list)
     events: list[dict[str, Any]] = field(default_factory=list)

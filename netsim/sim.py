@@ -6,7 +6,8 @@ A virtual clock and one event heap ordered by ``(time, sequence)``, so ties
 resolve in the order events were scheduled and a run is a pure function of
 its inputs and seed.  Randomness comes from ``numpy.random.SeedSequence(seed)``
 spawned once per concern: link behaviour (``netsim.links.Network``), tick
-phases.  Events:
+phases, Raft's election timeouts, and the neighbours a periodic rebroadcast
+reaches when ``AsyncConfig.repair_fanout`` limits them.  Events:
 
 * ``start``/``task``: a robot boots, or a task arrives (every live robot is
   told; a robot that restarts later is told every task that has arrived);
@@ -90,6 +91,7 @@ from netsim.faults import Fault, FaultSchedule, FaultState
 from netsim.invariants import ExecutionChecker, RaftChecker
 from netsim.links import LinkModel, Network
 from netsim.storage import MemoryStorage
+from netsim.topology import repair_targets
 
 Encode = Callable[[Any], bytes]
 Decode = Callable[[bytes], Any]
@@ -181,7 +183,9 @@ class Simulator:
         self.fleet, self.graph, self.limit = fleet, graph, bundle_limit
         self.encode, self.decode, self.config, self.observer = encode, decode, config, observer
         ids = self.ids = [r.id for r in fleet.robots]
-        net_seed, phase_seed, raft_seed = np.random.SeedSequence(seed).spawn(3)
+        net_seed, phase_seed, raft_seed, gossip_seed = np.random.SeedSequence(seed).spawn(4)
+        self.gossip_rng = np.random.default_rng(gossip_seed)
+        """Which neighbours a periodic rebroadcast reaches (``AsyncConfig.repair_fanout``)."""
         self.raft_rngs = [np.random.default_rng(s) for s in raft_seed.spawn(fleet.n_robots)]
         self.voters = default_voters(ids)
         self.storage = [MemoryStorage() for _ in ids]
@@ -466,7 +470,10 @@ class Simulator:
         if out.broadcast is None:
             return
         frame = self.encode(out.broadcast)
-        for dst in self.neighbours[robot]:
+        targets = self.neighbours[robot]
+        if out.repair and self.config.cbba.repair_fanout is not None:
+            targets = repair_targets(targets, self.config.cbba.repair_fanout, self.gossip_rng)
+        for dst in targets:
             self._transmit(robot, dst, frame, cuts)
 
     def _transmit(self, robot: int, dst: int, frame: bytes, cuts: Any) -> None:

@@ -18,12 +18,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TypeVar
 
 import networkx as nx
+import numpy as np
 
 from consensus.errors import UsageError
 
 TOPOLOGIES = ("full", "line", "ring", "grid", "range", "edges")
+
+T = TypeVar("T")
 
 
 def build_graph(
@@ -85,3 +89,14 @@ def diameter(graph: nx.Graph) -> int | None:
     if not nx.is_connected(graph):
         return None
     return int(nx.diameter(graph))
+
+
+def repair_targets(
+    neighbours: Sequence[T], fanout: int | None, rng: np.random.Generator
+) -> list[T]:
+    """Who gets a periodic rebroadcast (``consensus.async_cbba.AsyncConfig.repair_fanout``):
+    every neighbour, or ``fanout`` of them drawn without replacement, in neighbour order."""
+    if fanout is None or len(neighbours) <= fanout:
+        return list(neighbours)
+    picked = np.sort(rng.choice(len(neighbours), size=fanout, replace=False))
+    return [neighbours[i] for i in picked.tolist()]

@@ -49,12 +49,13 @@ from typing import Any
 
 import numpy as np
 
-from consensus.async_cbba import Output
+from consensus.async_cbba import AsyncConfig, Output
 from consensus.errors import PeerError
 from consensus.fleet import Fleet, Task, with_slots
-from consensus.messages import BidTable
+from consensus.messages import KIND_OF, BidTable
 from consensus.robot import NodeConfig, RobotNode
 from netsim.sim import default_voters
+from netsim.topology import repair_targets
 from swarm import wire
 from swarm.drive import TICK_S, Driver
 from swarm.lifecycle import run_until_stopped
@@ -65,6 +66,14 @@ from swarm.wal import WriteAheadLog
 from swarm.world import Roadmap
 
 PEER_WAIT_S = 20.0
+
+TABLE_KIND = KIND_OF[BidTable]
+
+REPAIR_FANOUT = 8
+"""Neighbours each periodic CBBA rebroadcast reaches (``AsyncConfig.repair_fanout``).
+A full mesh of 100 agents otherwise sends 9,900 frames per 0.5 s period while
+nothing changes -- more than two cores decode -- and 8 is a 4-neighbour grid's
+reach in two hops."""
 
 
 class Agent:
@@ -83,6 +92,9 @@ class Agent:
         self.neighbours = [ids[n] for n in sorted(graph[self.index])]
         """CBBA tables go to the scenario topology's neighbours only, as in the
         simulator; Raft and other unicasts reach any robot directly."""
+        self.cbba = AsyncConfig(repair_fanout=REPAIR_FANOUT)
+        self.gossip_rng = np.random.default_rng([self.config["seed"], self.index, 1])
+        """Which neighbours a periodic rebroadcast reaches (``REPAIR_FANOUT``)."""
         self.epoch, self.stop = float(self.config["epoch"]), False
         self.clock = Clock()
         self.net_version: Any = None
@@ -160,6 +172,7 @@ class Agent:
             encode=wire.encode,
             decode=wire.decode,
             config=NodeConfig(drive=bool(self.config.get("world"))),
+            cbba=self.cbba,
             restore=self.wal.load(),
             travel=self.travel if self.roadmap is not None else None,
         )
@@ -244,26 +257,33 @@ class Agent:
         """Step the node with one batch of frames: the control plane first (Raft,
         forwarded commands, emergency stops, in arrival order), then CBBA with only
         each sender's newest table of the batch -- a robot's table is its whole
-        state, so an older one carries nothing the newer does not (``coalesced``).
+        state, so an older one carries nothing the newer does not (``coalesced``) --
+        merged together with one rebuild (``RobotNode.on_tables``).
         Under load a batch holds many tables; this keeps a claim's Raft round trip
         from queueing behind them, and the merges to one per peer."""
         control: list[tuple[str, Any]] = []
-        tables: dict[int, tuple[str, BidTable]] = {}
-        for sender, frame in frames:
+        tables: dict[int, BidTable] = {}
+        for sender, frame in self.newest_tables(frames):  # counted as coalesced
             msg = self.decoded(sender, frame)
             if isinstance(msg, BidTable):
                 older = tables.get(msg.sender)
                 if older is not None:
                     self.transport.counts["coalesced"] += 1
                 k = msg.sender
-                if older is None or msg.timestamps[k] >= older[1].timestamps[k]:
-                    tables[k] = (sender, msg)
+                if older is None or msg.timestamps[k] >= older.timestamps[k]:
+                    tables[k] = msg
             elif msg is not None:
                 control.append((sender, msg))
         now = self.clock.now()
-        return [self.node.on_message(msg, now, sender) for sender, msg in control] + [
-            self.node.on_message(msg, now, sender) for sender, msg in tables.values()
-        ]
+        outs = [self.node.on_message(msg, now, sender) for sender, msg in control]
+        if tables:
+            outs.append(self.node.on_tables(list(tables.values()), now))
+        return outs
+
+    def newest_tables(self, frames: list[tuple[str, bytes]]) -> list[tuple[str, bytes]]:
+        kept = newest_tables(frames)
+        self.transport.counts["coalesced"] += len(frames) - len(kept)
+        return kept
 
     def decoded(self, sender: str, frame: bytes) -> Any:
         """One frame's message; None (counted) for junk or a stranger."""
@@ -300,20 +320,25 @@ class Agent:
         """The outputs of one batch of frames, in order: every Raft Ready made durable
         with one fsync before any message leaves (etcd's batching of Readys); then
         events, unicasts, and the last CBBA table only -- a robot's table is its
-        whole state, so a later one carries everything an earlier one did."""
+        whole state, so a later one carries everything an earlier one did.  A table
+        that is only a periodic rebroadcast goes to ``REPAIR_FANOUT`` neighbours."""
         done = [out for out in outs if out is not None]
         readies = [ready for out in done for ready in out.persist]
         if readies:
             self.wal.save_all(readies)
-        table = None
+        table, repair = None, True
         for out in done:
             for event in out.events:
                 self.record(event.pop("event"), **event)
             for to, msg in out.sends:
                 self.transport.send(to, wire.encode(msg))
-            table = out.broadcast if out.broadcast is not None else table
+            if out.broadcast is not None:
+                table, repair = out.broadcast, repair and out.repair
         if table is not None:
-            self.transport.broadcast(self.neighbours, wire.encode(table))
+            targets = self.neighbours
+            if repair:
+                targets = repair_targets(targets, self.cbba.repair_fanout, self.gossip_rng)
+            self.transport.broadcast(targets, wire.encode(table))
 
     def record(self, event: str, **fields: Any) -> None:
         line = {"t": round(time.time() - self.epoch, 6), "robot": self.id, "event": event, **fields}
@@ -352,6 +377,18 @@ class Agent:
         self.trace.close()
         self.wal.close()
         self.transport.close()
+
+
+def newest_tables(frames: list[tuple[str, bytes]]) -> list[tuple[str, bytes]]:
+    """``(sender, frame)``s in order, without the CBBA tables a later table of the same
+    sender supersedes, judged by the header alone (``wire.kind_of``).  A robot behind
+    on its reading finds hundreds of tables queued; decoding and merging only the last
+    of each keeps it -- and the Raft messages queued behind them -- from falling
+    further behind.  Tables come in the order the peer sent them unless a reorder
+    fault delays one; the core then drops the stale one."""
+    is_table = [wire.kind_of(frame) == TABLE_KIND for _, frame in frames]
+    last = {frames[n][0]: n for n, table in enumerate(is_table) if table}
+    return [f for n, f in enumerate(frames) if not is_table[n] or last[f[0]] == n]
 
 
 class Clock:

@@ -61,6 +61,25 @@ def decode(frame: bytes) -> Any:
     return _build(top[1], top[2])
 
 
+def kind_of(frame: bytes) -> str | None:
+    """The kind a frame's header names, read without checking or decoding the rest
+    (None: no kind there).  For scheduling only -- a driver may skip a frame it knows
+    is superseded -- since ``decode`` alone judges whether a frame is valid."""
+    unpacker = msgpack.Unpacker(raw=False, max_buffer_size=MAX_FRAME)
+    try:
+        unpacker.feed(frame[:HEADER_PEEK])
+        if unpacker.read_array_header() != 3 or unpacker.unpack() != VERSION:
+            return None
+        kind = unpacker.unpack()
+    except Exception:  # a short, foreign or garbage header: no kind
+        return None
+    return kind if type(kind) is str else None
+
+
+HEADER_PEEK = 64
+"""Bytes ``kind_of`` reads: the array header, the version and a kind name."""
+
+
 def seal(body: bytes) -> bytes:
     """Append the CRC-32 trailer to a msgpack body (tests use it to forge frames)."""
     return body + zlib.crc32(body).to_bytes(4, "big")

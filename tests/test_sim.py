@@ -29,7 +29,7 @@ from scipy import stats
 
 from consensus import cbba_fast
 from consensus.allocation import Allocation
-from consensus.async_cbba import AsyncBidder, Output
+from consensus.async_cbba import AsyncBidder, AsyncConfig, Output
 from consensus.cbba import NONE, Bidder, BidState, apply_actions, resolve
 from consensus.cbba_fast import consensus, table1_action, table_arrays
 from consensus.errors import UsageError
@@ -38,6 +38,7 @@ from experiments.baselines import optimal
 from netsim.faults import FaultSchedule, random_schedule
 from netsim.links import LinkModel
 from netsim.sim import SimConfig, Simulator
+from netsim.topology import repair_targets
 from swarm import wire
 from tests.fleets import random_fleet, random_graph
 from tests.reference import assert_bidder_invariants, may_take, rescore
@@ -121,13 +122,25 @@ cases = fleets(6, 10)
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(cases, links)
 def test_after_the_last_heal_live_robots_agree_conflict_free(case, link):
+    agree_after_the_last_heal(case, link)
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(cases, links, st.integers(1, 3))
+def test_repairs_sent_to_a_random_few_neighbours_still_agree(case, link, fanout):
+    """``AsyncConfig.repair_fanout``: a periodic rebroadcast reaches only ``fanout``
+    neighbours; relayed news still repairs every loss within the same bound."""
+    agree_after_the_last_heal(case, link, cbba=AsyncConfig(repair_fanout=fanout))
+
+
+def agree_after_the_last_heal(case, link, **config):
     seed, n_robots, n_tasks, kind, limit = case
     robots = [f"r{i}" for i in range(n_robots)]
     faults = random_schedule(robots, np.random.default_rng(seed), 2 * HEAL_BY_S, heal_by=HEAL_BY_S)
     until = faults.last_heal_at if math.isfinite(faults.last_heal_at) else HEAL_BY_S
     until = max(until, HEAL_BY_S) + SETTLE_BOUND_S
-    fleet, graph, result = run(seed, n_robots, n_tasks, kind, limit, link, faults, until)
-    tag = f"seed={seed} case={case} faults={faults.to_config()}"
+    fleet, graph, result = run(seed, n_robots, n_tasks, kind, limit, link, faults, until, **config)
+    tag = f"seed={seed} case={case} faults={faults.to_config()} {config}"
     assert result.converged, tag
     assert result.converged_at_s is not None and result.converged_at_s <= until
     assert result.allocation.conflicts == (), tag
@@ -209,6 +222,43 @@ def test_batched_receive_changes_timing_only_and_stays_deterministic():
     assert len(set().union(*digests.values())) == 3, "each quantum times reads its own way"
     for rs in results.values():
         assert rs[0].converged and accounted(rs[0].traffic) and not rs[0].allocation.conflicts
+
+
+def test_a_quiet_fleet_sends_each_repair_to_fanout_neighbours():
+    """Full mesh of 8: once nothing changes, each robot's periodic rebroadcast goes to 2
+    of its 7 neighbours, so the quiet traffic is 2/7 of what it was."""
+    counts = {}
+    for fanout in (None, 2):
+        fleet = random_fleet(3, 8, 6, tight=False)
+        config = SimConfig(until=30.0, cbba=AsyncConfig(repair_fanout=fanout))
+        quiet = [None, None]
+
+        def observe(sim, quiet=quiet):
+            if quiet[0] is None and sim.now >= 10.0:
+                quiet[0] = sim.traffic.sent
+            quiet[1] = sim.traffic.sent
+
+        graph = nx.complete_graph(8)
+        sim = Simulator(
+            fleet, graph, 2, wire.encode, wire.decode, seed=3, config=config, observer=observe
+        )
+        result = sim.run()
+        assert result.converged and result.converged_at_s < 10.0
+        assert result.allocation.conflicts == ()
+        counts[fanout] = quiet[1] - quiet[0]
+    assert counts[2] == pytest.approx(counts[None] * 2 / 7, rel=0.05), counts
+
+
+def test_repair_targets_draws_fanout_distinct_neighbours_in_order():
+    rng = np.random.default_rng(0)
+    neighbours = ["a", "b", "c", "d", "e"]
+    for _ in range(50):
+        picked = repair_targets(neighbours, 2, rng)
+        assert len(set(picked)) == 2 and picked == sorted(picked)
+    assert repair_targets(neighbours, None, rng) == neighbours
+    assert repair_targets(neighbours, 9, rng) == neighbours
+    with pytest.raises(UsageError):
+        AsyncConfig(repair_fanout=0)
 
 
 def test_receive_s_must_be_positive():

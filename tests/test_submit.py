@@ -186,7 +186,7 @@ def test_a_robot_below_the_battery_floor_drops_its_bundle_and_bids_again_when_ch
     ]
 
 
-def test_a_leader_appends_a_retried_command_once_per_term():
+def test_a_leader_appends_a_retried_command_once_per_term_committed_or_not():
     swarm = Swarm(three_robots, 3)
     swarm.run(3.0)
     leader = next(n for n in swarm.nodes if n.raft.role == "leader")
@@ -200,6 +200,9 @@ def test_a_leader_appends_a_retried_command_once_per_term():
     swarm.unreachable = set()
     swarm.run(3.0)
     assert [e["task"] for e in swarm.named("task_added") if e["robot"] == leader.id] == ["late"]
+    swarm.perform(leader, leader.on_message(forward, swarm.now, "r1"))  # after the commit
+    assert leader.counts["retries_deduplicated"] == 3, "a committed command is not re-proposed"
+    swarm.run(3.0)
     assert leader.counts["add_task_accepted"] == 1 and leader.counts["add_task_rejected"] == 0
 
 

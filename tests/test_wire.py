@@ -236,6 +236,29 @@ def test_every_registered_message_round_trips(kind: str, data: st.DataObject) ->
     assert wire.encode(back) == frame
     version, sent_kind, _ = msgpack.unpackb(frame[:-4], ext_hook=lambda c, d: (c, d))
     assert (version, sent_kind) == (wire.VERSION, kind)
+    assert wire.kind_of(frame) == kind
+
+
+@FUZZ
+@given(st.binary(max_size=512) | documents.map(sealed))
+def test_kind_of_any_bytes_is_the_decoded_kind_or_a_guess_never_an_error(frame: bytes) -> None:
+    """``kind_of`` reads only the header: it may name a kind for a frame that ``decode``
+    refuses (the agent then decodes it and counts it), never raises, and names the
+    right kind for every frame that decodes."""
+    kind = wire.kind_of(frame)
+    assert kind is None or type(kind) is str
+    try:
+        msg = wire.decode(frame)
+    except MalformedMessage:
+        return
+    assert kind == KIND_OF[type(msg)]
+
+
+def test_kind_of_a_wrong_version_or_shape_is_none() -> None:
+    assert wire.kind_of(sealed([2, "cbba.bids", []])) is None
+    assert wire.kind_of(sealed([1, "cbba.bids"])) is None
+    assert wire.kind_of(sealed([1, 7, []])) is None
+    assert wire.kind_of(b"") is None
 
 
 @FUZZ
@@ -727,3 +750,27 @@ def test_finite_floats_whose_sum_overflows_are_finite() -> None:
     for bad in (math.inf, -math.inf, math.nan):
         with pytest.raises(UsageError):
             BidTable(sender=0, winning_bids=(*huge, bad), winners=(0,) * 4, timestamps=(0.0,))
+
+
+def test_an_agent_reads_only_each_peers_last_table_of_a_batch() -> None:
+    """``swarm.agent.newest_tables``: older tables of a sender are skipped unread; every
+    other frame -- Raft, forwards, junk (decoded later, counted) -- is kept in order."""
+    from consensus.robot import EStop
+    from swarm.agent import newest_tables
+
+    def table(sender: int, t: float) -> bytes:
+        return wire.encode(
+            BidTable(sender=sender, winning_bids=(1.0,), winners=(sender,), timestamps=(t, t))
+        )
+
+    stop = wire.encode(EStop(origin="r0"))
+    frames = [
+        ("r0", table(0, 1.0)),
+        ("r1", table(1, 1.0)),
+        ("r0", stop),
+        ("r0", b"junk"),
+        ("r0", table(0, 2.0)),
+        ("r1", table(1, 3.0)),
+    ]
+    assert newest_tables(frames) == [frames[2], frames[3], frames[4], frames[5]]
+    assert newest_tables([]) == []
