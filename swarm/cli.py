@@ -280,7 +280,7 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
             f"tasks completed {summary['tasks_completed']}/{summary['tasks_total']} "
             f"({summary['tasks_submitted']} submitted)  "
             f"distance driven {summary['distance_driven_m'] or 0:.1f} m  "
-            f"time-to-claim p50 {lat['p50']} s p95 {lat['p95']} s  "
+            f"time-to-claim p50 {_seconds(lat['p50'])} p95 {_seconds(lat['p95'])}  "
             f"violations {summary['violations']}  trace {summary['trace']}"
         )
         for problem in summary["problems"]:
@@ -339,6 +339,11 @@ def _print_allocation(result: dict[str, Any]) -> None:
             f"converged {result['converged']}  wall {result['wall_s'] * 1e3:.1f} ms"
         )
     console.print(f"unassigned {', '.join(unassigned) or 'none'}")
+
+
+def _seconds(value: float | None) -> str:
+    """A latency for the summary line, to the millisecond ("-" when there is none)."""
+    return "-" if value is None else f"{value:.3f} s"
 
 
 if __name__ == "__main__":

@@ -294,3 +294,10 @@ def test_process_output_does_not_depend_on_the_hash_seed() -> None:
     assert (second.returncode, second.stderr) == (0, "")
     check_result(one_json_object(first.stdout), FLEET_COURSE, "cbba")
     assert without_wall_time(first.stdout) == without_wall_time(second.stdout)
+
+
+def test_the_run_summary_gives_latencies_to_the_millisecond():
+    from swarm.cli import _seconds
+
+    assert _seconds(0.12886949999999975) == "0.129 s"
+    assert _seconds(None) == "-"
