@@ -72,8 +72,8 @@ TABLE_KIND = KIND_OF[BidTable]
 REPAIR_FANOUT = 8
 """Neighbours each periodic CBBA rebroadcast reaches (``AsyncConfig.repair_fanout``).
 A full mesh of 100 agents otherwise sends 9,900 frames per 0.5 s period while
-nothing changes -- more than two cores decode -- and 8 is a 4-neighbour grid's
-reach in two hops."""
+nothing changes -- more than two cores decode; with 8, a quiet robot sends 8 frames
+a period whatever the fleet's size."""
 
 
 class Agent:
@@ -262,22 +262,17 @@ class Agent:
         Under load a batch holds many tables; this keeps a claim's Raft round trip
         from queueing behind them, and the merges to one per peer."""
         control: list[tuple[str, Any]] = []
-        tables: dict[int, BidTable] = {}
-        for sender, frame in self.newest_tables(frames):  # counted as coalesced
+        tables: list[BidTable] = []
+        for sender, frame in self.newest_tables(frames):
             msg = self.decoded(sender, frame)
             if isinstance(msg, BidTable):
-                older = tables.get(msg.sender)
-                if older is not None:
-                    self.transport.counts["coalesced"] += 1
-                k = msg.sender
-                if older is None or msg.timestamps[k] >= older.timestamps[k]:
-                    tables[k] = msg
+                tables.append(msg)  # a stale one (reordered, spoofed) the core drops
             elif msg is not None:
                 control.append((sender, msg))
         now = self.clock.now()
         outs = [self.node.on_message(msg, now, sender) for sender, msg in control]
         if tables:
-            outs.append(self.node.on_tables(list(tables.values()), now))
+            outs.append(self.node.on_tables(tables, now))
         return outs
 
     def newest_tables(self, frames: list[tuple[str, bytes]]) -> list[tuple[str, bytes]]:
