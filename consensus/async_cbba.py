@@ -20,7 +20,7 @@ changes is *when* they run and what a timestamp means.
   without it one task arrival sets off a storm of near-identical tables).
   Periodic rebroadcast every ``rebroadcast_s`` repairs losses.  It carries no
   change (``Output.repair``), so with ``repair_fanout`` the driver sends it to
-  only that many neighbours drawn at random (``netsim.topology.repair_targets``):
+  only that many neighbours, in turn (``netsim.topology.RepairRotation``):
   news is relayed -- every table carries all the stamps and winners its sender
   holds -- so a loss is still repaired by whoever hears the news first, while a
   quiet fleet sends N x fanout frames a period rather than N x degree (at 100
@@ -82,7 +82,9 @@ class AsyncConfig:
     up to 50 % loss); a dead robot's tasks are re-auctioned after 8 s."""
     holdoff_s: float = 0.1
     repair_fanout: int | None = None
-    """Neighbours a periodic rebroadcast goes to, drawn at random (None: all)."""
+    """Neighbours a periodic rebroadcast goes to, in turn (None: all).  Each link then
+    carries a table every ceil(degree / fanout) periods: where news has no other path,
+    scale ``failure_timeout_s`` by that (``netsim.topology.RepairRotation``)."""
 
     def __post_init__(self) -> None:
         if not (0 <= self.holdoff_s < self.rebroadcast_s < self.failure_timeout_s):

@@ -91,7 +91,7 @@ from netsim.faults import Fault, FaultSchedule, FaultState
 from netsim.invariants import ExecutionChecker, RaftChecker
 from netsim.links import LinkModel, Network
 from netsim.storage import MemoryStorage
-from netsim.topology import repair_targets
+from netsim.topology import RepairRotation
 
 Encode = Callable[[Any], bytes]
 Decode = Callable[[bytes], Any]
@@ -184,8 +184,12 @@ class Simulator:
         self.encode, self.decode, self.config, self.observer = encode, decode, config, observer
         ids = self.ids = [r.id for r in fleet.robots]
         net_seed, phase_seed, raft_seed, gossip_seed = np.random.SeedSequence(seed).spawn(4)
-        self.gossip_rng = np.random.default_rng(gossip_seed)
-        """Which neighbours a periodic rebroadcast reaches (``AsyncConfig.repair_fanout``)."""
+        fanout = config.cbba.repair_fanout
+        self.rotations = [
+            RepairRotation(fanout, np.random.default_rng(s))
+            for s in gossip_seed.spawn(fleet.n_robots)
+        ]
+        """Which neighbours each robot's periodic rebroadcast reaches (``repair_fanout``)."""
         self.raft_rngs = [np.random.default_rng(s) for s in raft_seed.spawn(fleet.n_robots)]
         self.voters = default_voters(ids)
         self.storage = [MemoryStorage() for _ in ids]
@@ -471,8 +475,8 @@ class Simulator:
             return
         frame = self.encode(out.broadcast)
         targets = self.neighbours[robot]
-        if out.repair and self.config.cbba.repair_fanout is not None:
-            targets = repair_targets(targets, self.config.cbba.repair_fanout, self.gossip_rng)
+        if out.repair:
+            targets = self.rotations[robot].targets(targets)
         for dst in targets:
             self._transmit(robot, dst, frame, cuts)
 

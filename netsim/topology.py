@@ -91,12 +91,27 @@ def diameter(graph: nx.Graph) -> int | None:
     return int(nx.diameter(graph))
 
 
-def repair_targets(
-    neighbours: Sequence[T], fanout: int | None, rng: np.random.Generator
-) -> list[T]:
-    """Who gets a periodic rebroadcast (``consensus.async_cbba.AsyncConfig.repair_fanout``):
-    every neighbour, or ``fanout`` of them drawn without replacement, in neighbour order."""
-    if fanout is None or len(neighbours) <= fanout:
-        return list(neighbours)
-    picked = np.sort(rng.choice(len(neighbours), size=fanout, replace=False))
-    return [neighbours[i] for i in picked.tolist()]
+class RepairRotation:
+    """Who gets one robot's periodic rebroadcasts (``AsyncConfig.repair_fanout``): every
+    neighbour, or ``fanout`` of them per rebroadcast taken in turn around the neighbour
+    list, from a random starting place (so robots' turns do not line up).
+
+    In turn rather than at random, because the failure detector counts on it: each of
+    ``d`` neighbours gets a table every ``ceil(d / fanout)`` periods, never less often.
+    Drawn at random, a lone link on a line at 50 % loss went without news for the
+    whole ``failure_timeout_s`` often enough that a property test found it.  The
+    per-link heartbeat period is so ``ceil(d / fanout)`` times ``rebroadcast_s``; where
+    news of a robot has no other path (sparse graphs), scale ``failure_timeout_s`` by
+    it to keep the false-suspicion odds of full fan-out."""
+
+    def __init__(self, fanout: int | None, rng: np.random.Generator) -> None:
+        self.fanout = fanout
+        self.turn = int(rng.integers(0, 2**31))
+
+    def targets(self, neighbours: Sequence[T]) -> list[T]:
+        """The next rebroadcast's targets, in neighbour order (cyclically)."""
+        d, fanout = len(neighbours), self.fanout
+        if fanout is None or d <= fanout:
+            return list(neighbours)
+        start, self.turn = self.turn % d, self.turn + fanout
+        return [neighbours[(start + i) % d] for i in range(fanout)]

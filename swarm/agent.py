@@ -55,7 +55,7 @@ from consensus.fleet import Fleet, Task, with_slots
 from consensus.messages import KIND_OF, BidTable
 from consensus.robot import NodeConfig, RobotNode
 from netsim.sim import default_voters
-from netsim.topology import repair_targets
+from netsim.topology import RepairRotation
 from swarm import wire
 from swarm.drive import TICK_S, Driver
 from swarm.lifecycle import run_until_stopped
@@ -67,13 +67,18 @@ from swarm.world import Roadmap
 
 PEER_WAIT_S = 20.0
 
+CONTROL_REREAD_S = 1.0
+"""``net.json`` is re-read at least this often even when its ``stat`` looks unchanged."""
+
 TABLE_KIND = KIND_OF[BidTable]
 
 REPAIR_FANOUT = 8
 """Neighbours each periodic CBBA rebroadcast reaches (``AsyncConfig.repair_fanout``).
 A full mesh of 100 agents otherwise sends 9,900 frames per 0.5 s period while
 nothing changes -- more than two cores decode; with 8, a quiet robot sends 8 frames
-a period whatever the fleet's size."""
+a period whatever the fleet's size.  They are taken in turn: on a graph of degree 8 or
+less every neighbour gets every one; on a denser one each gets one of ours every
+ceil(degree / 8) periods, and news of us relayed by the others in between."""
 
 
 class Agent:
@@ -93,11 +98,15 @@ class Agent:
         """CBBA tables go to the scenario topology's neighbours only, as in the
         simulator; Raft and other unicasts reach any robot directly."""
         self.cbba = AsyncConfig(repair_fanout=REPAIR_FANOUT)
-        self.gossip_rng = np.random.default_rng([self.config["seed"], self.index, 1])
-        """Which neighbours a periodic rebroadcast reaches (``REPAIR_FANOUT``)."""
+        self.repairs = RepairRotation(
+            REPAIR_FANOUT, np.random.default_rng([self.config["seed"], self.index, 1])
+        )
+        """Which neighbours a periodic rebroadcast reaches (``REPAIR_FANOUT`` in turn)."""
         self.epoch, self.stop = float(self.config["epoch"]), False
         self.clock = Clock()
         self.net_version: Any = None
+        self.net_seen: tuple[int, int, int] | None = None
+        self.net_reread_at = 0.0
         self.transport = Transport(
             robot_id,
             self._endpoint(),
@@ -236,11 +245,25 @@ class Agent:
         return min(due)
 
     def control(self, now: float) -> None:
-        """Apply the launcher's live network settings when ``net.json`` changes."""
+        """Apply the launcher's live network settings when ``net.json`` changes.
+
+        Every tick costs one ``stat``: the file is read when its identity (inode,
+        size, change time) moved -- the launcher replaces it whole -- and at least
+        every ``CONTROL_REREAD_S`` whatever the stat says, since two replacements
+        within one tick of the file system's coarse clock may look alike."""
+        path = self.run / "net.json"
         try:
-            net = json.loads((self.run / "net.json").read_text())
+            stat = os.stat(path)
+        except OSError:
+            return  # absent or being replaced: next tick
+        seen = (stat.st_ino, stat.st_size, stat.st_ctime_ns)
+        if seen == self.net_seen and time.monotonic() < self.net_reread_at:
+            return
+        try:
+            net = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError):
             return  # absent or being replaced: next tick
+        self.net_seen, self.net_reread_at = seen, time.monotonic() + CONTROL_REREAD_S
         if net.get("version") == self.net_version:
             return
         self.net_version = net.get("version")
@@ -325,14 +348,13 @@ class Agent:
         for out in done:
             for event in out.events:
                 self.record(event.pop("event"), **event)
-            for to, msg in out.sends:
-                self.transport.send(to, wire.encode(msg))
+            self.transport.send_all((to, wire.encode(msg)) for to, msg in out.sends)
             if out.broadcast is not None:
                 table, repair = out.broadcast, repair and out.repair
         if table is not None:
             targets = self.neighbours
             if repair:
-                targets = repair_targets(targets, self.cbba.repair_fanout, self.gossip_rng)
+                targets = self.repairs.targets(targets)
             self.transport.broadcast(targets, wire.encode(table))
 
     def record(self, event: str, **fields: Any) -> None:

@@ -34,6 +34,7 @@ each entry with an optional ``arrival_s`` (seconds after the start, default
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -155,11 +156,15 @@ def _spec_fields(spec: TaskSpec) -> dict[str, Any]:
 def read_inbox(inbox: Path, seen: set[str]) -> list[TaskSpec]:
     """The agent's side: specs in inbox files not read before (``seen`` is updated)."""
     specs = []
-    for path in sorted(inbox.glob("[0-9]*.json")):
-        if path.name in seen:
+    try:
+        names = os.listdir(inbox)  # every tick of every agent: a listing, not a glob
+    except FileNotFoundError:
+        return specs
+    for name in sorted(n for n in names if "0" <= n[:1] <= "9" and n.endswith(".json")):
+        if name in seen:
             continue
-        seen.add(path.name)
-        for fields in json.loads(path.read_text(encoding="utf-8")):
+        seen.add(name)
+        for fields in json.loads((inbox / name).read_text(encoding="utf-8")):
             fields["position"] = tuple(fields["position"])
             specs.append(TaskSpec(**fields))
     return specs

@@ -50,6 +50,7 @@ class Transport:
         hwm: int = 1000,
     ) -> None:
         self.robot, self.peers = robot, dict[str, str]()
+        self.routing_ids: dict[str, bytes] = {}
         self.context = zmq.Context.instance()
         self.socket = self.context.socket(zmq.ROUTER)
         self.socket.setsockopt(zmq.ROUTING_ID, robot.encode())
@@ -58,6 +59,8 @@ class Transport:
         self.socket.setsockopt(zmq.RCVHWM, hwm)
         self.socket.setsockopt(zmq.LINGER, 0)
         self.endpoint = _bind(self.socket, endpoint)
+        self.poller = zmq.Poller()
+        self.poller.register(self.socket, zmq.POLLIN)
         self.model, self.seed = link, seed
         self.links: dict[str, Link] = {}
         for peer, address in sorted(peers.items()):
@@ -72,6 +75,7 @@ class Transport:
         if peer == self.robot:
             return
         self.peers[peer] = address
+        self.routing_ids[peer] = peer.encode()
         self.socket.connect(address)
         self.links[peer] = Link(self.model, _rng(self.seed, self.robot, peer))
 
@@ -85,24 +89,37 @@ class Transport:
 
     def send(self, to: str, frame: bytes) -> None:
         """Offer one frame to the link model towards ``to``."""
+        self._offer(to, frame, time.monotonic())
+        self.flush()
+
+    def send_all(self, frames: Iterable[tuple[str, bytes]]) -> None:
+        """``send`` each ``(to, frame)``, in order; the clock is read and due frames
+        flushed once."""
+        now = time.monotonic()
+        for to, frame in frames:
+            self._offer(to, frame, now)
+        self.flush()
+
+    def broadcast(self, peers: Iterable[str], frame: bytes) -> None:
+        """``send`` to each peer (but this robot), read the clock and flush once."""
+        now = time.monotonic()
+        for peer in peers:
+            if peer != self.robot:
+                self._offer(peer, frame, now)
+        self.flush()
+
+    def _offer(self, to: str, frame: bytes, now: float) -> None:
         self.counts["sent"] += 1
         if to in self.blocked or to not in self.links:
             self.counts["dropped:partition" if to in self.blocked else "dropped:unknown"] += 1
             return
-        now = time.monotonic()
-        copies, reason = self.links[to].transmit(frame, now)
+        copies, reason = self.links[to].send(frame, now)
         if reason is not None:
             self.counts[f"dropped:{reason}"] += 1
-        for copy in copies:
-            self.counts["duplicated"] += copy.duplicate
-            heapq.heappush(self.delayed, (copy.at, self.seq, to, copy.frame))
+        for at, payload, duplicate, _ in copies:
+            self.counts["duplicated"] += duplicate
+            heapq.heappush(self.delayed, (at, self.seq, to, payload))
             self.seq += 1
-        self.flush()
-
-    def broadcast(self, peers: Iterable[str], frame: bytes) -> None:
-        for peer in peers:
-            if peer != self.robot:
-                self.send(peer, frame)
 
     def flush(self) -> None:
         """Hand every due frame to zmq."""
@@ -117,11 +134,12 @@ class Transport:
     def receive(self, timeout_s: float) -> list[tuple[str, bytes]]:
         """Frames that arrived within ``timeout_s`` (at most POLL_LIMIT)."""
         frames: list[tuple[str, bytes]] = []
-        if not self.socket.poll(max(0, int(timeout_s * 1000))):
+        if not self.poller.poll(max(0, int(timeout_s * 1000))):
             return frames
-        while len(frames) < POLL_LIMIT:
+        socket = self.socket  # read while zmq says a message is ready: no Again raised
+        while len(frames) < POLL_LIMIT and socket.getsockopt(zmq.EVENTS) & zmq.POLLIN:
             try:
-                parts = self.socket.recv_multipart(zmq.NOBLOCK)
+                parts = socket.recv_multipart(zmq.NOBLOCK)
             except zmq.Again:
                 break
             if len(parts) != 2:
@@ -133,7 +151,7 @@ class Transport:
 
     def _put(self, to: str, frame: bytes) -> None:
         try:
-            self.socket.send_multipart([to.encode(), frame], zmq.NOBLOCK)
+            self.socket.send_multipart([self.routing_ids[to], frame], zmq.NOBLOCK)
         except zmq.ZMQError as exc:  # EHOSTUNREACH (not connected yet) or EAGAIN (HWM)
             self.counts[
                 "dropped:unroutable" if exc.errno == zmq.EHOSTUNREACH else "dropped:hwm"

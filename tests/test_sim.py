@@ -38,7 +38,7 @@ from experiments.baselines import optimal
 from netsim.faults import FaultSchedule, random_schedule
 from netsim.links import LinkModel
 from netsim.sim import SimConfig, Simulator
-from netsim.topology import repair_targets
+from netsim.topology import RepairRotation
 from swarm import wire
 from tests.fleets import random_fleet, random_graph
 from tests.reference import assert_bidder_invariants, may_take, rescore
@@ -129,16 +129,40 @@ def test_after_the_last_heal_live_robots_agree_conflict_free(case, link):
 @given(cases, links, st.integers(1, 3))
 def test_repairs_sent_to_a_random_few_neighbours_still_agree(case, link, fanout):
     """``AsyncConfig.repair_fanout``: a periodic rebroadcast reaches only ``fanout``
-    neighbours; relayed news still repairs every loss within the same bound."""
-    agree_after_the_last_heal(case, link, cbba=AsyncConfig(repair_fanout=fanout))
+    neighbours, in turn, so a link carries one every ``ceil(d / fanout)`` periods;
+    relayed news repairs every loss within the bound, with the detector dimensioned
+    for it (``detector_for``)."""
+    agree_after_the_last_heal(case, link, fanout)
 
 
-def agree_after_the_last_heal(case, link, **config):
+def detector_for(graph: nx.Graph, fanout: int | None) -> tuple[AsyncConfig, float]:
+    """The failure detector dimensioned for ``graph``, and how much later it settles.
+
+    ``failure_timeout_s`` (8 s: sixteen periods, so at 50 % loss a lone link goes a
+    whole timeout without news with odds 0.5**16) covers one hop.  News of a robot
+    ``h`` hops away is relayed ``h`` times, and with a fan-out a link carries a table
+    every ``ceil(degree / fanout)`` periods: the timeout is scaled by both, which keeps
+    those odds per hop.  Unscaled, a line of five at 50 % loss falsely suspected its
+    far end (and re-auctioned its task) often enough for this property to find it.
+    The settling bound grows by twice the extra timeout: a crash's detection, and the
+    quiet window that defines convergence."""
+    base = AsyncConfig()
+    turns = 1 if fanout is None else math.ceil(max(d for _, d in graph.degree) / fanout)
+    timeout = base.failure_timeout_s * max(1, nx.diameter(graph)) * turns
+    config = AsyncConfig(repair_fanout=fanout, failure_timeout_s=timeout)
+    return config, 2 * (timeout - base.failure_timeout_s)
+
+
+def agree_after_the_last_heal(case, link, fanout=None):
     seed, n_robots, n_tasks, kind, limit = case
+    cbba, later = detector_for(
+        random_graph(seed, kind, random_fleet(seed, n_robots, n_tasks, tight=False)), fanout
+    )
+    config = {"cbba": cbba}
     robots = [f"r{i}" for i in range(n_robots)]
     faults = random_schedule(robots, np.random.default_rng(seed), 2 * HEAL_BY_S, heal_by=HEAL_BY_S)
     until = faults.last_heal_at if math.isfinite(faults.last_heal_at) else HEAL_BY_S
-    until = max(until, HEAL_BY_S) + SETTLE_BOUND_S
+    until = max(until, HEAL_BY_S) + SETTLE_BOUND_S + later
     fleet, graph, result = run(seed, n_robots, n_tasks, kind, limit, link, faults, until, **config)
     tag = f"seed={seed} case={case} faults={faults.to_config()} {config}"
     assert result.converged, tag
@@ -249,14 +273,27 @@ def test_a_quiet_fleet_sends_each_repair_to_fanout_neighbours():
     assert counts[2] == pytest.approx(counts[None] * 2 / 7, rel=0.05), counts
 
 
-def test_repair_targets_draws_fanout_distinct_neighbours_in_order():
-    rng = np.random.default_rng(0)
+@pytest.mark.parametrize("fanout", [1, 2, 3, 4])
+def test_repairs_reach_every_neighbour_once_per_turn(fanout):
+    """``ceil(d / fanout)`` rebroadcasts in a row reach every one of d neighbours, each
+    of them ``fanout`` distinct neighbours, consecutive in neighbour order."""
     neighbours = ["a", "b", "c", "d", "e"]
-    for _ in range(50):
-        picked = repair_targets(neighbours, 2, rng)
-        assert len(set(picked)) == 2 and picked == sorted(picked)
-    assert repair_targets(neighbours, None, rng) == neighbours
-    assert repair_targets(neighbours, 9, rng) == neighbours
+    rotation = RepairRotation(fanout, np.random.default_rng(fanout))
+    turns = math.ceil(len(neighbours) / fanout)
+    for _ in range(20):
+        picks = [rotation.targets(neighbours) for _ in range(turns)]
+        assert {n for pick in picks for n in pick} == set(neighbours), picks
+        for pick in picks:
+            first = neighbours.index(pick[0])
+            assert pick == [neighbours[(first + i) % 5] for i in range(fanout)]
+
+
+def test_repairs_reach_all_neighbours_when_fanout_is_none_or_large():
+    rng = np.random.default_rng(0)
+    neighbours = ["a", "b", "c"]
+    assert RepairRotation(None, rng).targets(neighbours) == neighbours
+    assert RepairRotation(3, rng).targets(neighbours) == neighbours
+    assert RepairRotation(1, rng).targets([]) == []
     with pytest.raises(UsageError):
         AsyncConfig(repair_fanout=0)
 
