@@ -134,6 +134,12 @@ class NodeConfig:
     claim_stable_s: float = 1.0
     """Claim a task held this long even if not every peer has acknowledged it."""
     retry_s: float = 1.0
+    renewal_batch_s: float = 0.25
+    """The leader proposes the Renews it received as one ``Renewals`` entry at most this
+    often (and always before an Expire).  Every entry goes to every replica, which
+    persists and acknowledges it: per tick, that was the bulk of an idle fleet's
+    traffic.  A renewal waits up to this much (plus a tick) longer to apply; the
+    lease is four renewal periods."""
     drive: bool = False
     """Work starts by driving to the task (a world process moves the robot): the
     task's duration counts from ``arrived``.  False: the work is the duration alone."""
@@ -147,6 +153,8 @@ class NodeConfig:
     def __post_init__(self) -> None:
         if not 0 < self.renew_s < self.lease_s:
             raise UsageError("need 0 < renew_s < lease_s")
+        if not 0 <= self.renewal_batch_s < self.renew_s:
+            raise UsageError("need 0 <= renewal_batch_s < renew_s")
 
 
 @dataclass
@@ -204,6 +212,7 @@ class RobotNode:
         self.in_flight: dict[bytes, tuple[int, int]] = {}
         """Leader only: command -> (term, log index) of its proposal (``_propose``)."""
         self.renewal_batch: dict[str, Renew] = {}
+        self.renewals_flushed_at = -np.inf
         """Leader only: the Renews received since the last tick, by robot."""
         self.last_renew = -np.inf
         self.stopped = False
@@ -384,6 +393,7 @@ class RobotNode:
         every entry, so one renewal entry per robot per ``renew_s`` was the bulk of
         a large fleet's log.  Called before any Expire decision of the same tick."""
         batch, self.renewal_batch = self.renewal_batch, {}
+        self.renewals_flushed_at = now
         if self.raft.role != "leader":
             return  # dropped with the leadership; each robot retries its Renew
         renewals = [batch[r] for r in sorted(batch)]
@@ -610,16 +620,21 @@ class RobotNode:
         self.work = None
 
     def _leader_duties(self, now: float) -> None:
-        self._flush_renewals(now)
+        """Renewals every ``renewal_batch_s`` -- and before any Expire, which the lease
+        proof needs (``expirable`` reads ``renew_seen``, set at receipt, so it does not
+        depend on the flush) -- then new tasks, voter replacement, expiries."""
+        cfg = self.config
+        expirable = self.ledger.expirable(
+            now, cfg.lease_s, self.max_drift, cfg.margin_s, self.renew_seen
+        )
+        if expirable or now - self.renewals_flushed_at >= cfg.renewal_batch_s:
+            self._flush_renewals(now)
         for j in np.flatnonzero(self.cbba.bidder.known):
             task = self.fleet.tasks[int(j)]
             if self.ledger.task_status(task.id) is None and f"add:{task.id}" not in self.pending:
                 self._submit(f"add:{task.id}", AddTask(task=TaskSpec.from_task(task)), now)
         self._replace_voters(now)
-        cfg = self.config
-        for robot in self.ledger.expirable(
-            now, cfg.lease_s, self.max_drift, cfg.margin_s, self.renew_seen
-        ):
+        for robot in expirable:
             if f"expire:{robot}" not in self.pending:
                 self._submit(f"expire:{robot}", Expire(robot=robot, at=now), now)
 

@@ -206,9 +206,10 @@ def test_a_leader_appends_a_retried_command_once_per_term_committed_or_not():
     assert leader.counts["add_task_accepted"] == 1 and leader.counts["add_task_rejected"] == 0
 
 
-def test_a_leader_refuses_junk_forwards_and_batches_renewals_per_tick():
+def test_a_leader_refuses_junk_forwards_and_batches_renewals():
     """A forwarded command that is not a ledger command never reaches the log (every
-    replica would apply it); Renews received between ticks become one entry."""
+    replica would apply it); Renews received within ``renewal_batch_s`` become one
+    entry, proposed at the first tick that long after the last batch."""
     swarm = Swarm(three_robots, 3)
     swarm.run(3.0)
     leader = next(n for n in swarm.nodes if n.raft.role == "leader")
@@ -221,7 +222,10 @@ def test_a_leader_refuses_junk_forwards_and_batches_renewals_per_tick():
         renew = Renew(robot=sender, sent_at=swarm.now, lease_s=3.0)
         swarm.perform(leader, leader.on_message(Forward(command=wire.encode(renew)), 0, sender))
     assert leader.raft.last_index == before, "renewals wait for the tick"
-    swarm.perform(leader, leader.on_tick(swarm.now + 0.05))
+    due = leader.renewals_flushed_at + leader.config.renewal_batch_s
+    swarm.perform(leader, leader.on_tick(due - 0.01))
+    assert leader.raft.last_index == before, "renewals wait for the batch period"
+    swarm.perform(leader, leader.on_tick(due))
     new = [wire.decode(e.command) for e in leader.raft.log if e.index > before and e.command]
     batches = [c for c in new if isinstance(c, Renewals)]
     assert len(batches) == 1 and {"r1", "r2"} <= {r.robot for r in batches[0].renewals}
