@@ -47,8 +47,13 @@ claim; the time limit when not all committed); time-to-claim p50 / p95 in ms
 ``msgs_per_s`` (frames sent by all agents, from their final counts, per
 second from the epoch to the stop); per process CPU seconds (mean, max) and
 peak RSS in MB (mean, max); ``cpu_util`` (agents' CPU seconds / (wall x
-cores)).  Third table: each case's ratios to the baseline, the smallest N in
-``--robots`` (5 in the default list), measured in the same run.  Numbers are
+cores)); ``idle_cpu_pct``, the mean CPU % per agent over the second half of the
+wait before the batch (from /proc samples every ``SAMPLE_S``): the fleet's cost
+of standing still -- renewals, heartbeats, repairs, ticks -- which every robot
+pays whatever it does.  With the default ``--batch-at 3`` that half may hold the
+election; ``--batch-at 20`` measures a settled fleet.  Third table: each case's
+ratios to the baseline, the smallest N in ``--robots`` (5 in the default list),
+measured in the same run.  Numbers are
 measurements on this machine, never thresholds.
 
 What time-to-claim is made of: the task's announcement, CBBA rounds until
@@ -100,9 +105,18 @@ CLAIM_COLUMNS = (
     " p50_ms p95_ms violations"
 ).split()
 RESOURCE_COLUMNS = (
-    "robots msgs_per_s cpu_s_mean cpu_s_max cpu_s_reaped cpu_util rss_mb_mean rss_mb_max"
+    "robots msgs_per_s idle_cpu_pct cpu_s_mean cpu_s_max cpu_s_reaped cpu_util rss_mb_mean"
+    " rss_mb_max"
 ).split()
-RATIO_COLUMNS = ("all_claims_s", "p50_ms", "p95_ms", "msgs_per_s", "cpu_s_mean", "rss_mb_mean")
+RATIO_COLUMNS = (
+    "all_claims_s",
+    "p50_ms",
+    "p95_ms",
+    "msgs_per_s",
+    "idle_cpu_pct",
+    "cpu_s_mean",
+    "rss_mb_mean",
+)
 
 
 @dataclass(frozen=True)
@@ -263,6 +277,8 @@ class Sampler:
 
     cpu_s: dict[int, float] = field(default_factory=dict)
     peak_kb: dict[int, int] = field(default_factory=dict)
+    history: list[tuple[float, float]] = field(default_factory=list)
+    """(wall clock, CPU seconds of all sampled PIDs so far) at every sample."""
 
     def sample(self, pids: Sequence[int]) -> None:
         for pid in pids:
@@ -276,6 +292,16 @@ class Sampler:
             for line in status.splitlines():
                 if line.startswith("VmHWM:"):
                     self.peak_kb[pid] = max(self.peak_kb.get(pid, 0), int(line.split()[1]))
+        self.history.append((time.time(), sum(self.cpu_s.values())))
+
+    def cpu_pct(self, start: float, end: float, processes: int) -> float:
+        """Mean CPU % per process between the first sample at or after ``start`` and the
+        last at or before ``end`` (nan without two such samples)."""
+        inside = [(t, cpu) for t, cpu in self.history if start <= t <= end]
+        if len(inside) < 2 or inside[-1][0] <= inside[0][0]:
+            return math.nan
+        (t0, cpu0), (t1, cpu1) = inside[0], inside[-1]
+        return 100.0 * (cpu1 - cpu0) / (t1 - t0) / max(processes, 1)
 
 
 @dataclass
@@ -388,6 +414,9 @@ def _row(
         "p50_ms": _percentile(waits, 50) * 1e3,
         "p95_ms": _percentile(waits, 95) * 1e3,
         "msgs_per_s": final_sent(events) / max(seen.stopped - run.epoch, 1e-9),
+        "idle_cpu_pct": seen.sampler.cpu_pct(
+            run.epoch + setup.batch_at / 2, run.epoch + setup.batch_at, len(run.procs)
+        ),
         "cpu_s_mean": float(np.mean(cpu)),
         "cpu_s_max": max(cpu),
         "cpu_s_reaped": seen.reaped_cpu_s,

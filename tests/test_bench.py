@@ -197,6 +197,7 @@ def test_live_three_robots_commit_every_claim_and_leave_no_process(capsys, monke
     assert row["committed"] == "6/6" and row["all_committed"] == "True"
     assert row["violations"] == "0"
     assert 0 < float(row["p50_ms"]) <= float(row["p95_ms"])
+    assert float(row["idle_cpu_pct"]) > 0  # ticking agents use some CPU before the batch
     # the last claim bounds p95; the table prints all_claims_s to 3 decimals (0.5 ms)
     assert float(row["all_claims_s"]) * 1e3 + 0.5 >= float(row["p95_ms"])
     assert float(row["msgs_per_s"]) > 0 and float(row["rss_mb_max"]) > 0
@@ -208,3 +209,12 @@ def test_live_three_robots_commit_every_claim_and_leave_no_process(capsys, monke
         assert proc.returncode is not None, f"{robot} still running"
         with pytest.raises(ProcessLookupError):
             os.kill(proc.pid, 0)
+
+
+def test_idle_cpu_is_the_slope_between_the_window_samples():
+    from experiments import bench_live
+
+    sampler = bench_live.Sampler(history=[(0.0, 0.0), (1.0, 0.5), (2.0, 1.0), (3.0, 4.0)])
+    assert sampler.cpu_pct(0.5, 2.0, processes=2) == pytest.approx(25.0)  # 0.5 s of CPU in 1 s
+    assert sampler.cpu_pct(0.0, 3.0, processes=1) == pytest.approx(400 / 3)
+    assert math.isnan(sampler.cpu_pct(1.5, 2.5, processes=2))  # one sample inside
