@@ -72,13 +72,16 @@ CONTROL_REREAD_S = 1.0
 
 TABLE_KIND = KIND_OF[BidTable]
 
-REPAIR_FANOUT = 8
+REPAIR_FANOUT = 4
 """Neighbours each periodic CBBA rebroadcast reaches (``AsyncConfig.repair_fanout``).
 A full mesh of 100 agents otherwise sends 9,900 frames per 0.5 s period while
-nothing changes -- more than two cores decode; with 8, a quiet robot sends 8 frames
-a period whatever the fleet's size.  They are taken in turn: on a graph of degree 8 or
-less every neighbour gets every one; on a denser one each gets one of ours every
-ceil(degree / 8) periods, and news of us relayed by the others in between."""
+nothing changes -- more than two cores decode; with 4, a quiet robot sends 4 frames
+a period whatever the fleet's size.  They are taken in turn: on a graph of degree 4 or
+less (the default fleet of 5, a grid) every neighbour gets every one; on a denser one
+each gets one of ours every ceil(degree / 4) periods, and news of us relayed by the
+others in between (every table carries every stamp its sender holds).  At 100 agents
+on the full mesh, 4 rather than 8 took the idle CPU per agent from 2.0 % to 1.4 %
+(``bench live``'s ``idle_cpu_pct``)."""
 
 
 class Agent:
@@ -106,6 +109,11 @@ class Agent:
         self.clock = Clock()
         self.net_version: Any = None
         self.net_seen: tuple[int, int, int] | None = None
+        self.net_path, self.inbox_path = run / "net.json", run / "inbox"
+        self.status_paths = (
+            run / "status" / f".{robot_id}.json",
+            run / "status" / f"{robot_id}.json",
+        )
         self.net_reread_at = 0.0
         self.transport = Transport(
             robot_id,
@@ -251,7 +259,7 @@ class Agent:
         size, change time) moved -- the launcher replaces it whole -- and at least
         every ``CONTROL_REREAD_S`` whatever the stat says, since two replacements
         within one tick of the file system's coarse clock may look alike."""
-        path = self.run / "net.json"
+        path = self.net_path
         try:
             stat = os.stat(path)
         except OSError:
@@ -328,7 +336,7 @@ class Agent:
 
     def submitted(self, now: float) -> None:
         """Tasks the launcher accepted (``swarm.submit``): commit them through the log."""
-        for spec in read_inbox(self.run / "inbox", self.inbox_seen):
+        for spec in read_inbox(self.inbox_path, self.inbox_seen):
             self.perform(self.node.submit(spec, now))
 
     def perform(self, out: Output) -> None:
@@ -381,9 +389,9 @@ class Agent:
             "tasks": dict(Counter(node.ledger.task_status(t) for t in node.ledger.tasks())),
             "claims": [[t, h[0]] for t in node.ledger.tasks() if (h := node.ledger.holder(t))],
         }
-        tmp = self.run / "status" / f".{self.id}.json"
+        tmp, final = self.status_paths
         tmp.write_text(json.dumps(status))
-        tmp.replace(self.run / "status" / f"{self.id}.json")
+        os.replace(tmp, final)
 
     def close(self) -> None:
         if self.world is not None:
