@@ -367,6 +367,9 @@ class RobotNode:
             self.counts["forwards_refused"] += 1
             return
         self._saw_renewal(command, now)
+        if isinstance(command, Expire) and command.robot not in self._expirable(now):
+            self.counts["expires_refused"] += 1  # see _retry: only this leader's own view
+            return
         if isinstance(command, Renew):
             self.renewal_batch[command.robot] = command
             return
@@ -412,10 +415,28 @@ class RobotNode:
             self.renew_seen[command.robot.id] = now
 
     def _retry(self, now: float) -> None:
+        """Resend every pending command not yet applied, but an Expire only while this
+        robot leads and still finds the robot expirable.
+
+        An Expire is its leader's decision, on its own clock and its own ``renew_seen``,
+        good in its term only.  Retried to a new leader, a deposed leader's Expire had
+        that leader expire a robot it had seen renew -- whose renewals, received after
+        the decision, were in the log before the Expire -- while the robot executed by
+        them (a double execution the 1,000-seed campaign found, seed 721).  The leader
+        also refuses a forwarded Expire its own view does not support
+        (``_propose_encoded``; ``expires_refused``), which a lying robot could send."""
+        expirable: tuple[str, ...] | None = None
         for purpose, (data, sent, first) in sorted(self.pending.items()):
-            if now - sent >= self.config.retry_s:
-                self.pending[purpose] = (data, now, first)
-                self._send_to_leader(data, now)
+            if now - sent < self.config.retry_s:
+                continue
+            if purpose.startswith("expire:"):
+                if expirable is None:
+                    expirable = self._expirable(now) if self.raft.role == "leader" else ()
+                if purpose.removeprefix("expire:") not in expirable:
+                    del self.pending[purpose]
+                    continue
+            self.pending[purpose] = (data, now, first)
+            self._send_to_leader(data, now)
 
     def _ready(self, ready: Ready, now: float) -> None:
         if _empty(ready):
@@ -623,11 +644,8 @@ class RobotNode:
         """Renewals every ``renewal_batch_s`` -- and before any Expire, which the lease
         proof needs (``expirable`` reads ``renew_seen``, set at receipt, so it does not
         depend on the flush) -- then new tasks, voter replacement, expiries."""
-        cfg = self.config
-        expirable = self.ledger.expirable(
-            now, cfg.lease_s, self.max_drift, cfg.margin_s, self.renew_seen
-        )
-        if expirable or now - self.renewals_flushed_at >= cfg.renewal_batch_s:
+        expirable = self._expirable(now)
+        if expirable or now - self.renewals_flushed_at >= self.config.renewal_batch_s:
             self._flush_renewals(now)
         for j in np.flatnonzero(self.cbba.bidder.known):
             task = self.fleet.tasks[int(j)]
@@ -637,6 +655,13 @@ class RobotNode:
         for robot in expirable:
             if f"expire:{robot}" not in self.pending:
                 self._submit(f"expire:{robot}", Expire(robot=robot, at=now), now)
+
+    def _expirable(self, now: float) -> tuple[str, ...]:
+        """The robots this leader may expire now, by its clock and ``renew_seen``."""
+        cfg = self.config
+        return self.ledger.expirable(
+            now, cfg.lease_s, self.max_drift, cfg.margin_s, self.renew_seen
+        )
 
     def _replace_voters(self, now: float) -> None:
         """DESIGN §3: an expired voter gives its vote to a live learner (one at a time)."""

@@ -16,7 +16,7 @@ import pytest
 
 from consensus.errors import UsageError
 from consensus.fleet import BATTERY_FLOOR, SLOT_PREFIX, Fleet, Robot, Task, with_slots
-from consensus.ledger_commands import AddTask, Renew, Renewals, TaskSpec
+from consensus.ledger_commands import AddTask, Expire, Renew, Renewals, TaskSpec
 from consensus.robot import RESUME_PERCENT, Forward, RobotNode
 from swarm import wire
 
@@ -232,6 +232,27 @@ def test_a_leader_refuses_junk_forwards_and_batches_renewals():
     assert not any(isinstance(c, Renew) for c in new)
     swarm.run(2.0)
     assert all(n.ledger.is_live(r) for n in swarm.nodes for r in ("r0", "r1", "r2"))
+
+
+def test_a_leader_refuses_a_forwarded_expire_its_own_view_does_not_support():
+    """An Expire is its leader's decision on its own clock and renewals seen.  Forwarded
+    -- a deposed leader's retry, or a lying robot -- for a robot this leader has seen
+    renew, it would reopen claims the robot still executes: refused and counted.  A
+    robot that stops renewing is still expired, by the leader's own decision."""
+    swarm = Swarm(three_robots, 3)
+    swarm.run(3.0)
+    leader = next(n for n in swarm.nodes if n.raft.role == "leader")
+    victim = next(n.id for n in swarm.nodes if n is not leader)
+    before = leader.raft.last_index
+    forged = Forward(command=wire.encode(Expire(robot=victim, at=swarm.now)))
+    swarm.perform(leader, leader.on_message(forged, swarm.now, victim))
+    assert leader.counts["expires_refused"] == 1
+    assert leader.raft.last_index == before
+    swarm.run(2.0)
+    assert all(n.ledger.is_live(victim) for n in swarm.nodes)
+    swarm.asleep = swarm.unreachable = {victim}  # it stops renewing: the lease runs out
+    swarm.run(6.0)
+    assert not leader.ledger.is_live(victim) and leader.counts["expires_refused"] == 1
 
 
 @pytest.mark.parametrize("rival_skill", ["pick", "weld"])
