@@ -212,8 +212,8 @@ class RobotNode:
         self.in_flight: dict[bytes, tuple[int, int]] = {}
         """Leader only: command -> (term, log index) of its proposal (``_propose``)."""
         self.renewal_batch: dict[str, Renew] = {}
+        """Leader only: the Renews received since the last batch, by robot."""
         self.renewals_flushed_at = -np.inf
-        """Leader only: the Renews received since the last tick, by robot."""
         self.last_renew = -np.inf
         self.stopped = False
         self._out = _Collector()
@@ -350,7 +350,7 @@ class RobotNode:
         """Propose a forwarded (or own) command, if this robot leads.  Junk and
         non-ledger messages are refused and counted (``forwards_refused``): the
         bytes would otherwise reach every replica's log.  A Renew waits for the
-        tick's ``Renewals`` batch (``_flush_renewals``).  Any other command is
+        next ``Renewals`` batch (``_flush_renewals``).  Any other command is
         proposed once per term: a retry of a command this leader already appended
         -- committed or not -- is dropped, so slow commits under load do not fill
         the log with copies.  Its sender retries because it has not *applied* the
@@ -391,10 +391,11 @@ class RobotNode:
         self._ready(ready, now)
 
     def _flush_renewals(self, now: float) -> None:
-        """Propose the Renews received since the last tick as one ``Renewals`` entry
+        """Propose the Renews received since the last batch as one ``Renewals`` entry
         (sorted by robot, at most ``MAX_RENEWALS`` each).  Every replica applies
         every entry, so one renewal entry per robot per ``renew_s`` was the bulk of
-        a large fleet's log.  Called before any Expire decision of the same tick."""
+        a large fleet's log.  Called every ``renewal_batch_s`` and before any Expire
+        decision of the same tick (``_leader_duties``)."""
         batch, self.renewal_batch = self.renewal_batch, {}
         self.renewals_flushed_at = now
         if self.raft.role != "leader":

@@ -102,7 +102,7 @@ class Agent:
         simulator; Raft and other unicasts reach any robot directly."""
         self.cbba = AsyncConfig(repair_fanout=REPAIR_FANOUT)
         self.repairs = RepairRotation(
-            REPAIR_FANOUT, np.random.default_rng([self.config["seed"], self.index, 1])
+            self.cbba.repair_fanout, np.random.default_rng([self.config["seed"], self.index, 1])
         )
         """Which neighbours a periodic rebroadcast reaches (``REPAIR_FANOUT`` in turn)."""
         self.epoch, self.stop = float(self.config["epoch"]), False

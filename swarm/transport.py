@@ -89,23 +89,18 @@ class Transport:
 
     def send(self, to: str, frame: bytes) -> None:
         """Offer one frame to the link model towards ``to``."""
-        self._offer(to, frame, time.monotonic())
-        self.flush()
+        self.send_all(((to, frame),))
+
+    def broadcast(self, peers: Iterable[str], frame: bytes) -> None:
+        """``send`` ``frame`` to each peer but this robot."""
+        self.send_all((peer, frame) for peer in peers if peer != self.robot)
 
     def send_all(self, frames: Iterable[tuple[str, bytes]]) -> None:
-        """``send`` each ``(to, frame)``, in order; the clock is read and due frames
-        flushed once."""
+        """Offer each ``(to, frame)`` to its link model, in order, then hand zmq every
+        frame due; the clock is read once for the lot."""
         now = time.monotonic()
         for to, frame in frames:
             self._offer(to, frame, now)
-        self.flush()
-
-    def broadcast(self, peers: Iterable[str], frame: bytes) -> None:
-        """``send`` to each peer (but this robot), read the clock and flush once."""
-        now = time.monotonic()
-        for peer in peers:
-            if peer != self.robot:
-                self._offer(peer, frame, now)
         self.flush()
 
     def _offer(self, to: str, frame: bytes, now: float) -> None:

@@ -38,7 +38,7 @@ from experiments.baselines import optimal
 from netsim.faults import FaultSchedule, random_schedule
 from netsim.links import LinkModel
 from netsim.sim import SimConfig, Simulator
-from netsim.topology import RepairRotation
+from netsim.topology import RepairRotation, diameter
 from swarm import wire
 from tests.fleets import random_fleet, random_graph
 from tests.reference import assert_bidder_invariants, may_take, rescore
@@ -127,7 +127,7 @@ def test_after_the_last_heal_live_robots_agree_conflict_free(case, link):
 
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(cases, links, st.integers(1, 3))
-def test_repairs_sent_to_a_random_few_neighbours_still_agree(case, link, fanout):
+def test_repairs_sent_to_a_few_neighbours_in_turn_still_agree(case, link, fanout):
     """``AsyncConfig.repair_fanout``: a periodic rebroadcast reaches only ``fanout``
     neighbours, in turn, so a link carries one every ``ceil(d / fanout)`` periods;
     relayed news repairs every loss within the bound, with the detector dimensioned
@@ -148,7 +148,7 @@ def detector_for(graph: nx.Graph, fanout: int | None) -> tuple[AsyncConfig, floa
     quiet window that defines convergence."""
     base = AsyncConfig()
     turns = 1 if fanout is None else math.ceil(max(d for _, d in graph.degree) / fanout)
-    timeout = base.failure_timeout_s * max(1, nx.diameter(graph)) * turns
+    timeout = base.failure_timeout_s * (diameter(graph) or 1) * turns
     config = AsyncConfig(repair_fanout=fanout, failure_timeout_s=timeout)
     return config, 2 * (timeout - base.failure_timeout_s)
 
