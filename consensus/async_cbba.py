@@ -170,10 +170,17 @@ class AsyncBidder:
 
     def on_task(self, task: int, now: float) -> Output:
         """A task arrived (from the task source)."""
-        if self.bidder.known[task]:
+        return self.on_tasks((task,), now)
+
+    def on_tasks(self, tasks: Sequence[int], now: float) -> Output:
+        """Tasks that arrived together: one rebuild and at most one broadcast.  One at
+        a time, the first would go out at once bidding on it alone and the rest wait
+        a holdoff."""
+        new = [j for j in tasks if not self.bidder.known[j]]
+        if not new:
             self.changed = False
             return _NOTHING
-        self.bidder.known[task] = True
+        self.bidder.known[new] = True
         return self._after_change(now, self._fingerprint())
 
     def know(self, task: int) -> None:

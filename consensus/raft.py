@@ -4,9 +4,10 @@ Theory of operation
 -------------------
 ``RaftNode`` is a pure state machine in the style of etcd-raft.  Inputs are
 ``tick()`` (time, in ticks), ``step(sender, msg)`` (a message a peer sent) and
-the application's ``propose`` / ``propose_membership`` / ``compact``.  Every
-input returns a ``Ready``: persist, then send, then apply (the exact storage
-contract is on ``consensus.raft_types.Ready``).  No sockets, clocks or global
+the application's ``propose`` (or ``propose_batch``: several entries, one
+append) / ``propose_membership`` / ``compact``.  Every input returns a
+``Ready``: persist, then send, then apply (the exact storage contract is on
+``consensus.raft_types.Ready``).  No sockets, clocks or global
 randomness: time is ticks, and the election timeout jitter comes from the
 injected ``numpy.random.Generator``.
 
@@ -151,10 +152,22 @@ class RaftNode(NodeState):
 
     def propose(self, command: bytes) -> Ready:
         """Append an application command; raises NotLeader (with the leader hint) elsewhere."""
+        return self.propose_batch((command,))
+
+    def propose_batch(self, commands: Sequence[bytes]) -> Ready:
+        """Append application commands as consecutive entries, in order, and replicate
+        them together (etcd's MsgProp with several entries).  Each peer has at most one
+        append in flight, so commands proposed one at a time in one handler would go as
+        one entry now and the rest a round trip later; as a batch they share the append.
+        All or nothing: a non-bytes command raises before anything is appended."""
         self._require_leader()
-        if type(command) is not bytes:
-            raise UsageError(f"propose.command: expected bytes, got {type(command).__name__}")
-        self._append_as_leader(command, ENTRY_COMMAND)
+        for command in commands:
+            if type(command) is not bytes:
+                raise UsageError(f"propose.command: expected bytes, got {type(command).__name__}")
+        for command in commands:
+            self._append_entry(command, ENTRY_COMMAND)
+        if commands:
+            self._replicate()
         return self._ready()
 
     def propose_membership(self, change: MembershipChange) -> Ready:
@@ -367,12 +380,20 @@ class RaftNode(NodeState):
         return True
 
     def _append_as_leader(self, command: bytes, kind: str) -> None:
+        self._append_entry(command, kind)
+        self._replicate()
+
+    def _append_entry(self, command: bytes, kind: str) -> None:
         entry = Entry(term=self._term, index=self._log.last_index + 1, command=command, kind=kind)
         self._log.append_from(entry.index, (entry,))
         self._unstable_from = min(self._unstable_from, entry.index)
         if kind == ENTRY_CONFIG:
             self._pending_config_index = entry.index
             self._apply_membership(decode_membership(command))
+
+    def _replicate(self) -> None:
+        """After appending: commit what a quorum holds (a single voter at once), send
+        the new entries to every peer without an append in flight."""
         self._maybe_commit()
         self._broadcast_append()
 

@@ -216,6 +216,8 @@ class RobotNode:
         self.renewals_flushed_at = -np.inf
         self.last_renew = -np.inf
         self.stopped = False
+        self.proposals: list[bytes] = []
+        """Leader only: commands queued by this handler, proposed at its end."""
         self._out = _Collector()
 
     # -- inputs -------------------------------------------------------------------
@@ -224,18 +226,29 @@ class RobotNode:
         self._submit(
             "join", Join(robot=RobotSpec.from_robot(self.fleet.robots[self.index], self.limit)), now
         )
-        return self._flush()
+        return self._flush(now)
 
     def on_task(self, task: int, now: float) -> Output:
-        if self.ledger.task_status(self.fleet.tasks[task].id) in (None, "open"):
-            self._relay(self.cbba.on_task(task, now))
-        return self._flush()
+        return self.on_tasks((task,), now)
+
+    def on_tasks(self, tasks: Sequence[int], now: float) -> Output:
+        """Tasks that arrived together (the task source's batch): one CBBA rebuild and
+        broadcast (``AsyncBidder.on_tasks``) and, on the leader, their ``AddTask``s
+        proposed now as one batch rather than at the next tick -- no robot may claim a
+        task before its ``AddTask`` is applied."""
+        status = self.ledger.task_status
+        fresh = [j for j in tasks if status(self.fleet.tasks[j].id) in (None, "open")]
+        if fresh:
+            self._relay(self.cbba.on_tasks(fresh, now))
+        if self.raft.role == "leader":
+            self._add_arrived(now)
+        return self._flush(now)
 
     def submit(self, spec: TaskSpec, now: float) -> Output:
         """A task submitted to the swarm: commit it through the log (see module doc)."""
         if spec.id not in self.fleet.task_index and self.ledger.task_status(spec.id) is None:
             self._submit(f"add:{spec.id}", AddTask(task=spec), now)
-        return self._flush()
+        return self._flush(now)
 
     def battery(self, percent: float, now: float) -> Output:
         """The robot's battery reading: start or end charging (module doc)."""
@@ -248,7 +261,7 @@ class RobotNode:
             self._withdraw()
         if self.charging != was:
             self._event("charging" if self.charging else "charged", battery=round(percent, 1))
-        return self._flush()
+        return self._flush(now)
 
     def emergency_stop(self, origin: str, now: float) -> Output:
         """Stop at once (DESIGN §3): end any work, never claim again, flood it on."""
@@ -258,7 +271,7 @@ class RobotNode:
             self.work = None
             stop = EStop(origin=origin)
             self._out.sends.extend((r.id, stop) for r in self.fleet.robots if r.id != self.id)
-        return self._flush()
+        return self._flush(now)
 
     def on_message(self, msg: Any, now: float, sender: str = "") -> Output:
         if isinstance(msg, EStop):
@@ -269,7 +282,7 @@ class RobotNode:
             self._propose_encoded(msg.command, now)
         elif sender:
             self._ready(self.raft.step(sender, msg), now)
-        return self._flush()
+        return self._flush(now)
 
     def on_tables(self, tables: Sequence[BidTable], now: float) -> Output:
         """CBBA tables read together (a driver's socket batch): Table 1 with each in
@@ -281,12 +294,12 @@ class RobotNode:
             self._heard_table(table, now)
         if not self.stopped:
             self._claim_duties(now)
-        return self._flush()
+        return self._flush(now)
 
     def on_tick(self, now: float) -> Output:
         self._ready(self.raft.tick(), now)
         if self.stopped:
-            return self._flush()  # keeps replicating the log, but neither claims nor works
+            return self._flush(now)  # keeps replicating the log, but neither claims nor works
         self._relay(self.cbba.on_tick(now))
         self._claim_duties(now)
         self._lease_duties(now)
@@ -294,7 +307,7 @@ class RobotNode:
         if self.raft.role == "leader":
             self._leader_duties(now)
         self._retry(now)
-        return self._flush()
+        return self._flush(now)
 
     def poll(self, now: float) -> Output:
         """Between ticks (a driver may call it after every batch of messages): a CBBA
@@ -303,7 +316,7 @@ class RobotNode:
         if self.cbba.pending and not self.stopped:
             self._relay(self.cbba.on_tick(now))
             self._claim_duties(now)
-        return self._flush()
+        return self._flush(now)
 
     def poll_due(self) -> float | None:
         """Local time at which ``poll`` has something to do (None: nothing held off)."""
@@ -377,18 +390,31 @@ class RobotNode:
         if term == self.raft.term:
             self.counts["retries_deduplicated"] += 1
             return
-        self._propose(data, now)
+        self._propose(data)
 
-    def _propose(self, data: bytes, now: float) -> None:
-        try:
-            ready = self.raft.propose(data)
-        except NotLeader:
-            return
+    def _propose(self, data: bytes) -> None:
+        """Queue a proposal; the handler's end proposes the queue as one batch
+        (``_propose_queued``).  ``in_flight`` notes it now, at the index it will get,
+        so a copy in the same batch of frames is deduplicated too."""
         if len(self.in_flight) > IN_FLIGHT_PRUNE:
             oldest = self.raft.commit_index - IN_FLIGHT_PRUNE // 2
             self.in_flight = {d: ti for d, ti in self.in_flight.items() if ti[1] > oldest}
-        self.in_flight[data] = (self.raft.term, self.raft.last_index)
-        self._ready(ready, now)
+        self.in_flight[data] = (self.raft.term, self.raft.last_index + len(self.proposals) + 1)
+        self.proposals.append(data)
+
+    def _propose_queued(self, now: float) -> None:
+        """Propose what this handler queued, in order, as one Raft batch: each peer has
+        one append in flight, so 40 AddTasks proposed one by one went as one entry and,
+        a round trip later, the other 39.  Applying what commits at once (a single
+        voter) may queue more; those go as the next batch.  Not the leader any more:
+        dropped, as any proposal to a non-leader is (the senders retry)."""
+        while self.proposals:
+            batch, self.proposals = self.proposals, []
+            try:
+                ready = self.raft.propose_batch(batch)
+            except NotLeader:
+                return
+            self._ready(ready, now)
 
     def _flush_renewals(self, now: float) -> None:
         """Propose the Renews received since the last batch as one ``Renewals`` entry
@@ -403,7 +429,7 @@ class RobotNode:
         renewals = [batch[r] for r in sorted(batch)]
         for at in range(0, len(renewals), MAX_RENEWALS):
             chunk = tuple(renewals[at : at + MAX_RENEWALS])
-            self._propose(self.encode(Renewals(renewals=chunk)), now)
+            self._propose(self.encode(Renewals(renewals=chunk)))
 
     def _saw_renewal(self, command: Any, now: float) -> None:
         """The leader's ``renew_seen`` is its clock at *receipt* of a Renew or Join,
@@ -648,14 +674,18 @@ class RobotNode:
         expirable = self._expirable(now)
         if expirable or now - self.renewals_flushed_at >= self.config.renewal_batch_s:
             self._flush_renewals(now)
-        for j in np.flatnonzero(self.cbba.bidder.known):
-            task = self.fleet.tasks[int(j)]
-            if self.ledger.task_status(task.id) is None and f"add:{task.id}" not in self.pending:
-                self._submit(f"add:{task.id}", AddTask(task=TaskSpec.from_task(task)), now)
+        self._add_arrived(now)
         self._replace_voters(now)
         for robot in expirable:
             if f"expire:{robot}" not in self.pending:
                 self._submit(f"expire:{robot}", Expire(robot=robot, at=now), now)
+
+    def _add_arrived(self, now: float) -> None:
+        """Leader: an ``AddTask`` for every known task the ledger has not seen yet."""
+        for j in np.flatnonzero(self.cbba.bidder.known):
+            task = self.fleet.tasks[int(j)]
+            if self.ledger.task_status(task.id) is None and f"add:{task.id}" not in self.pending:
+                self._submit(f"add:{task.id}", AddTask(task=TaskSpec.from_task(task)), now)
 
     def _expirable(self, now: float) -> tuple[str, ...]:
         """The robots this leader may expire now, by its clock and ``renew_seen``."""
@@ -688,7 +718,8 @@ class RobotNode:
     def _event(self, event: str, **fields: Any) -> None:
         self._out.events.append({"event": event, **fields})
 
-    def _flush(self) -> Output:
+    def _flush(self, now: float) -> Output:
+        self._propose_queued(now)
         out, self._out = self._out, _Collector()
         repair = out.broadcast is not None and not out.changes
         return Output(

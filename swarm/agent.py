@@ -327,10 +327,14 @@ class Agent:
         if time.time() - self.epoch < self.next_arrival:
             return
         elapsed = time.time() - self.epoch
-        for j, task in enumerate(self.fleet.tasks):
-            if not self.announced[j] and task.arrival <= elapsed:
-                self.announced[j] = True
-                self.perform(self.node.on_task(j, now))
+        due = [
+            j
+            for j, t in enumerate(self.fleet.tasks)
+            if not self.announced[j] and t.arrival <= elapsed
+        ]
+        if due:
+            self.announced[due] = True
+            self.perform(self.node.on_tasks(due, now))  # together: one rebuild, one AddTask batch
         waiting = [t.arrival for j, t in enumerate(self.fleet.tasks) if not self.announced[j]]
         self.next_arrival = min(waiting, default=np.inf)
 

@@ -316,6 +316,32 @@ def test_leader_appends_a_noop_then_replicates_proposals() -> None:
     assert sent(ready, AppendEntries) == [(p, app(1, (1, 1), (new,), 1)) for p in ("2", "3")]
 
 
+def test_a_batch_of_proposals_shares_one_append_per_peer() -> None:
+    """etcd's MsgProp with several entries: proposed one by one, the second waits for
+    the first's acknowledgement (one append in flight per peer); as a batch, both go."""
+    one_by_one = win(node())
+    ack(one_by_one, "2", 1)
+    ack(one_by_one, "3", 1)
+    one_by_one.propose(b"x")
+    assert sent(one_by_one.propose(b"y"), AppendEntries) == []
+    n = win(node())
+    ack(n, "2", 1)
+    ack(n, "3", 1)
+    ready = n.propose_batch((b"x", b"y"))
+    new = (Entry(term=1, index=2, command=b"x"), Entry(term=1, index=3, command=b"y"))
+    assert ready.entries == new
+    assert sent(ready, AppendEntries) == [(p, app(1, (1, 1), new, 1)) for p in ("2", "3")]
+    assert [e.index for e in ack(n, "2", 3).committed] == [2, 3]
+
+
+def test_a_batch_with_a_non_bytes_command_appends_nothing() -> None:
+    n = win(node())
+    with pytest.raises(UsageError, match="expected bytes"):
+        n.propose_batch((b"x", "y"))  # type: ignore[arg-type]
+    assert n.last_index == 1
+    assert n.propose_batch(()).entries == ()
+
+
 @pytest.mark.parametrize(
     "size, acks, committed",
     [(1, 0, True), (3, 0, False), (3, 1, True), (3, 2, True), (4, 1, False), (4, 2, True),

@@ -206,6 +206,38 @@ def test_a_leader_appends_a_retried_command_once_per_term_committed_or_not():
     assert leader.counts["add_task_accepted"] == 1 and leader.counts["add_task_rejected"] == 0
 
 
+def test_tasks_arriving_together_go_out_as_one_table_and_one_append_per_peer():
+    """``on_tasks``: one CBBA rebuild and broadcast bidding on the whole batch, and on the
+    leader the batch's AddTasks proposed at once (not at the next tick) in one append
+    per peer -- one at a time, the first went alone and the rest a round trip later."""
+
+    def fleet() -> Fleet:
+        robots = (robot("r0", 0.0), robot("r1", 10.0), robot("r2", 20.0))
+        return Fleet(robots, tuple(task(f"t{k}", 1.0 + k, skill="pick") for k in range(3)))
+
+    swarm = Swarm(fleet, 3)
+    swarm.run(3.0)
+    leader = next(n for n in swarm.nodes if n.raft.role == "leader")
+    before = leader.raft.last_index
+    out = leader.on_tasks([0, 1, 2], swarm.now)
+    assert leader.raft.last_index == before + 3
+    appends = [(to, m) for to, m in out.sends if type(m).__name__ == "AppendEntries"]
+    assert sorted(to for to, _ in appends) == sorted(n.id for n in swarm.nodes if n is not leader)
+    for _, m in appends:
+        added = [wire.decode(e.command) for e in m.entries]
+        assert [c.task.id for c in added] == ["t0", "t1", "t2"]
+    assert out.broadcast is not None
+    assert len(leader.cbba.bidder.bundle) == 2, "bids on the batch up to its bundle limit"
+    swarm.perform(leader, out)
+    for node in swarm.nodes:
+        if node is not leader:
+            follower_out = node.on_tasks([0, 1, 2], swarm.now)
+            assert not any(isinstance(m, Forward) for _, m in follower_out.sends)
+            swarm.perform(node, follower_out)
+    swarm.run(1.0)
+    assert all(n.ledger.task_status(f"t{k}") is not None for n in swarm.nodes for k in range(3))
+
+
 def test_a_leader_refuses_junk_forwards_and_batches_renewals():
     """A forwarded command that is not a ledger command never reaches the log (every
     replica would apply it); Renews received within ``renewal_batch_s`` become one
