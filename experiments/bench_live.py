@@ -51,18 +51,24 @@ cores)); ``idle_cpu_pct``, the mean CPU % per agent over the second half of the
 wait before the batch (from /proc samples every ``SAMPLE_S``): the fleet's cost
 of standing still -- renewals, heartbeats, repairs, ticks -- which every robot
 pays whatever it does.  With the default ``--batch-at 3`` that half may hold the
-election; ``--batch-at 20`` measures a settled fleet.  Third table: each case's
-ratios to the baseline, the smallest N in ``--robots`` (5 in the default list),
-measured in the same run.  Numbers are
-measurements on this machine, never thresholds.
+election; ``--batch-at 20`` measures a settled fleet.  Third table: the
+time-to-claim split into its parts (``claim_split``, p50 of each over the
+``claims`` that committed): ``win_p50_ms`` (batch to the claimer's CBBA win --
+the announcement and the CBBA rounds), ``ack_p50_ms`` (won to proposed) and
+``commit_p50_ms`` (proposed to committed).  Fourth table: each case's ratios to
+the baseline, the smallest N in ``--robots`` (5 in the default list), measured
+in the same run.  Numbers are measurements on this machine, never thresholds.
 
 What time-to-claim is made of: the task's announcement, CBBA rounds until
 the robot wins it, the acknowledgement (every capable peer's next table names
 it; ``consensus.robot``, module doc item 2), and one ledger commit (forward to
 the leader, fsync, a voter quorum's fsync, the commit reaching the claimer).
-A robot claims its whole path at once, so a robot's second task does not wait
-for its first to be done.  Each agent's trace has ``claim_proposed`` with
-``why`` and ``won_for``, so a run kept with ``--keep`` splits the two halves.
+No robot claims a task before the leader's ``AddTask`` for it is applied; the
+leader proposes the batch's as one Raft batch on arrival, and the CBBA rounds
+overlap that commit.  A robot claims its whole path at once, so a robot's
+second task does not wait for its first to be done.  The split table comes
+from each agent's ``claim_proposed`` (with ``why`` and ``won_for``) and
+``claim_committed`` events; ``--keep`` keeps the traces.
 """
 
 from __future__ import annotations
@@ -108,6 +114,7 @@ RESOURCE_COLUMNS = (
     "robots msgs_per_s idle_cpu_pct cpu_s_mean cpu_s_max cpu_s_reaped cpu_util rss_mb_mean"
     " rss_mb_max"
 ).split()
+SPLIT_COLUMNS = "robots claims win_p50_ms ack_p50_ms commit_p50_ms".split()
 RATIO_COLUMNS = (
     "all_claims_s",
     "p50_ms",
@@ -387,6 +394,27 @@ def first_claims(events: Sequence[dict[str, Any]]) -> dict[str, float]:
     return first
 
 
+def claim_split(events: Sequence[dict[str, Any]], batch_at: float) -> dict[str, list[float]]:
+    """Each task's time-to-claim in three parts (s), for the claim that committed first:
+    ``win`` (batch to the claimer's CBBA winning it), ``ack`` (won to proposed: the
+    acknowledgement, ``won_for``) and ``commit`` (proposed to committed: one ledger
+    commit).  From the claimer's last ``claim_proposed`` before its commit."""
+    proposed: dict[tuple[str, str], tuple[float, float]] = {}
+    split: dict[str, list[float]] = {"win": [], "ack": [], "commit": []}
+    done: set[str] = set()
+    for e in sorted(events, key=lambda e: float(e["t"])):
+        key = (str(e.get("robot")), str(e.get("task")))
+        if e["event"] == "claim_proposed":
+            proposed[key] = (float(e["t"]), float(e["won_for"]))
+        elif e["event"] == "claim_committed" and key in proposed and key[1] not in done:
+            done.add(key[1])
+            at, won_for = proposed[key]
+            split["win"].append(at - won_for - batch_at)
+            split["ack"].append(won_for)
+            split["commit"].append(float(e["t"]) - at)
+    return split
+
+
 def final_sent(events: Sequence[dict[str, Any]]) -> int:
     """Frames sent by all agents: the counts each wrote with its applied log at exit."""
     return sum(int(e["counts"].get("sent", 0)) for e in events if e["event"] == "applied_log")
@@ -401,6 +429,7 @@ def _row(
     cpu = list(seen.sampler.cpu_s.values()) or [math.nan]
     peak = [kb / 1024 for kb in seen.sampler.peak_kb.values()] or [math.nan]
     leaders = [float(e["t"]) for e in events if e["event"] == "leader_elected"]
+    split = claim_split(events, setup.batch_at)
     return {
         "robots": len(run.scenario.robots),
         "tasks": n_tasks,
@@ -424,6 +453,8 @@ def _row(
         "rss_mb_mean": float(np.mean(peak)),
         "rss_mb_max": max(peak),
         "violations": len(traces.check(events)),
+        "claims": len(split["win"]),
+        **{f"{part}_p50_ms": _percentile(split[part], 50) * 1e3 for part in split},
     }
 
 
@@ -467,6 +498,7 @@ def report(setup: LiveSetup) -> list[dict[str, Any]]:
     print(f"live swarm, one process per robot on loopback: {setup.describe()}")
     print_rows([_only(row, CLAIM_COLUMNS) for row in rows], "claims of a batch of 2N tasks")
     print_rows([_only(row, RESOURCE_COLUMNS) for row in rows], "messages, CPU, memory per process")
+    print_rows([_only(row, SPLIT_COLUMNS) for row in rows], "time-to-claim split, p50 of each part")
     print_rows(ratios(rows), f"against the baseline, {rows[0]['robots']} robots, same run")
     for row in rows:
         if not row["all_committed"]:

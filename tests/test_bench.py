@@ -190,9 +190,12 @@ def test_live_three_robots_commit_every_claim_and_leave_no_process(capsys, monke
 
     monkeypatch.setattr(bench_live, "Launch", Recorded)
     out = run(capsys, "live", "--robots", "3", "--limit", "30")
-    claims, resources, ratios = tables(out)
+    claims, resources, split, ratios = tables(out)
     assert list(claims[0]) == bench_live.CLAIM_COLUMNS
     assert list(resources[0]) == bench_live.RESOURCE_COLUMNS
+    assert list(split[0]) == bench_live.SPLIT_COLUMNS and split[0]["claims"] == "6"
+    parts = [float(split[0][f"{p}_p50_ms"]) for p in ("win", "ack", "commit")]
+    assert all(p >= 0 for p in parts) and parts[2] > 0
     row = {**claims[0], **resources[0]}
     assert row["committed"] == "6/6" and row["all_committed"] == "True"
     assert row["violations"] == "0"
@@ -209,6 +212,26 @@ def test_live_three_robots_commit_every_claim_and_leave_no_process(capsys, monke
         assert proc.returncode is not None, f"{robot} still running"
         with pytest.raises(ProcessLookupError):
             os.kill(proc.pid, 0)
+
+
+def test_claim_split_takes_the_first_committed_claim_and_its_last_proposal():
+    from experiments.bench_live import claim_split
+
+    def ev(t: float, event: str, robot: str, task: str, **fields: float) -> dict:
+        return {"t": t, "event": event, "robot": robot, "task": task, **fields}
+
+    events = [
+        ev(3.30, "claim_proposed", "r1", "a", won_for=0.05),  # r1 re-proposes later
+        ev(3.25, "claim_proposed", "r0", "a", won_for=0.10),  # out of order in the file
+        ev(3.40, "claim_proposed", "r1", "a", won_for=0.20),
+        ev(3.45, "claim_committed", "r1", "a"),
+        ev(3.50, "claim_committed", "r0", "a"),  # a second commit of a: not counted
+        ev(3.10, "claim_proposed", "r2", "b", won_for=0.00),  # never committed
+    ]
+    split = claim_split(events, 3.0)
+    assert split.keys() == {"win", "ack", "commit"}
+    assert [round(v, 9) for v in split["win"]] == [0.2]
+    assert split["ack"] == [0.2] and [round(v, 9) for v in split["commit"]] == [0.05]
 
 
 def test_idle_cpu_is_the_slope_between_the_window_samples():
