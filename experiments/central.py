@@ -143,7 +143,7 @@ class CentralClient:
     def on_start(self, now: float) -> Output:
         return self._report(now)
 
-    def on_task(self, task: int, now: float) -> Output:
+    def on_tasks(self, tasks: Sequence[int], now: float) -> Output:
         self.changed = False
         return Output()  # the allocator decides; a client only follows
 
@@ -208,8 +208,9 @@ class CentralAllocator:
     def on_start(self, now: float) -> Output:
         return self._replan(now)
 
-    def on_task(self, task: int, now: float) -> Output:
-        self.bidder.known[task] = True
+    def on_tasks(self, tasks: Sequence[int], now: float) -> Output:
+        """Tasks that arrived together: one replan for the lot."""
+        self.bidder.known[list(tasks)] = True
         return self._replan(now)
 
     def on_tick(self, now: float) -> Output:

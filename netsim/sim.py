@@ -9,8 +9,9 @@ spawned once per concern: link behaviour (``netsim.links.Network``), tick
 phases, Raft's election timeouts, and the neighbours a periodic rebroadcast
 reaches when ``AsyncConfig.repair_fanout`` limits them.  Events:
 
-* ``start``/``task``: a robot boots, or a task arrives (every live robot is
-  told; a robot that restarts later is told every task that has arrived);
+* ``start``/``tasks``: a robot boots, or the tasks of one arrival instant
+  arrive (every live robot is told them together, ``on_tasks``, as the live
+  drivers do; a robot that restarts later is told every task that has arrived);
 * ``tick``: a robot's periodic step (failure detector, rebroadcast), each robot
   on its own phase -- cores are stepped asynchronously, never in lock-step;
 * ``receive``: a CBBA robot reads its socket buffer (see "Batched receive"):
@@ -179,7 +180,7 @@ class Simulator:
     ) -> None:
         self.core_factory = core_factory
         """Builds robot ``i``'s core instead of CBBA/RobotNode (e.g. a central allocator's
-        client); it must answer on_start/on_task/on_tick/on_message with an Output."""
+        client); it must answer on_start/on_tasks/on_tick/on_message with an Output."""
         self.fleet, self.graph, self.limit = fleet, graph, bundle_limit
         self.encode, self.decode, self.config, self.observer = encode, decode, config, observer
         ids = self.ids = [r.id for r in fleet.robots]
@@ -224,8 +225,11 @@ class Simulator:
 
     # -- the event loop ---------------------------------------------------------
     def run(self) -> SimResult:
-        for j, task in enumerate(self.fleet.tasks):  # before the starts: tasks of t=0 are
-            self._push(task.arrival, "task", j)  # known to every robot when it boots
+        instants: dict[float, list[int]] = {}
+        for j, task in enumerate(self.fleet.tasks):
+            instants.setdefault(task.arrival, []).append(j)
+        for at, tasks in sorted(instants.items()):  # before the starts: tasks of t=0 are
+            self._push(at, "tasks", tasks)  # known to every robot when it boots
         for r in range(self.fleet.n_robots):
             self._push(0.0, "start", r)
         for fault in self.schedule.faults:
@@ -234,7 +238,7 @@ class Simulator:
             "deliver": self._on_deliver,
             "receive": self._on_receive,
             "tick": self._on_tick,
-            "task": self._on_task,
+            "tasks": self._on_tasks,
             "start": self._on_start,
             "fault": self._on_fault,
         }
@@ -314,16 +318,20 @@ class Simulator:
             self._perform(robot, core.on_tick(self.local(robot)))
         self._push(self.now + self.config.tick_s, "tick", robot)
 
-    def _on_task(self, task: int) -> None:
-        self.arrived[task] = True
-        self._record(None, "task_added", task=self.fleet.tasks[task].id)
+    def _on_tasks(self, tasks: list[int]) -> None:
+        """The tasks of one arrival instant, announced together (``on_tasks``), as the
+        live drivers do (``swarm.arrivals``)."""
+        self.arrived[tasks] = True
+        for j in tasks:
+            self._record(None, "task_added", task=self.fleet.tasks[j].id)
         for robot, core in enumerate(self.robots):
             if core is not None and self.paused[robot] is None:
-                self._perform(robot, core.on_task(task, self.local(robot)))
+                self._perform(robot, core.on_tasks(tasks, self.local(robot)))
             elif isinstance(core, AsyncBidder):
-                core.know(task)  # the task source's message waits in its buffer
+                for j in tasks:
+                    core.know(j)  # the task source's message waits in its buffer
             elif core is not None:
-                core.bidder.known[task] = True
+                core.bidder.known[tasks] = True
 
     def _on_deliver(self, data: tuple[int, int, bytes, float]) -> None:
         dst, src, frame, sent_at = data

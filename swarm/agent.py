@@ -14,7 +14,8 @@ The loop: wait for a frame or the next tick (``TICK_S``), whichever is first;
 ``wire.decode`` each frame -- a malformed, oversized, unknown-kind or
 unknown-sender frame is dropped and counted, never fatal; step the node;
 persist, trace, send.  Task arrivals follow the scenario's ``arrival_s``
-measured from the shared epoch.  Trace events go to ``DIR/trace/r3.jsonl``
+measured from the shared epoch, those due together announced as one batch
+(``swarm.arrivals``).  Trace events go to ``DIR/trace/r3.jsonl``
 with ``t`` = seconds since the epoch (one machine: one time base); every
 second the agent writes ``DIR/status/r3.json`` for the dashboard.  SIGTERM
 ends the loop cleanly; the final trace line is the applied log, for
@@ -57,6 +58,7 @@ from consensus.robot import NodeConfig, RobotNode
 from netsim.sim import default_voters
 from netsim.topology import RepairRotation
 from swarm import wire
+from swarm.arrivals import Arrivals
 from swarm.drive import TICK_S, Driver
 from swarm.lifecycle import run_until_stopped
 from swarm.scenario import Scenario, loads
@@ -122,8 +124,8 @@ class Agent:
             self.scenario.network.link,
             self.config["seed"],
         )
-        self.announced = np.zeros(self.fleet.n_tasks, dtype=bool)
-        self.next_arrival = 0.0
+        self.arrivals = Arrivals(self.fleet.tasks)
+        self.next_arrival = self.arrivals.next_at
         """Seconds from the epoch of the next unannounced arrival (inf: none left)."""
         self.trace = open(run / "trace" / f"{robot_id}.jsonl", "a", encoding="utf-8")  # noqa: SIM115
         self.wal = WriteAheadLog.open(run / "wal" / robot_id)
@@ -227,7 +229,7 @@ class Agent:
             frames = self.transport.receive(self.due(next_tick) - time.monotonic())
             self.perform_all(self.deliver_all(frames))
             self.perform(self.node.poll(self.clock.now()))
-            self.arrivals(self.clock.now())
+            self.announce(self.clock.now())
             self.transport.flush()
             if time.monotonic() >= next_tick:
                 next_tick = time.monotonic() + TICK_S
@@ -322,21 +324,13 @@ class Agent:
             self.transport.counts["dropped:malformed"] += 1
             return None
 
-    def arrivals(self, now: float) -> None:
-        """Announce the tasks whose ``arrival_s`` (from the epoch) has come."""
-        if time.time() - self.epoch < self.next_arrival:
-            return
+    def announce(self, now: float) -> None:
+        """Announce the tasks whose ``arrival_s`` (from the epoch) has come, together."""
         elapsed = time.time() - self.epoch
-        due = [
-            j
-            for j, t in enumerate(self.fleet.tasks)
-            if not self.announced[j] and t.arrival <= elapsed
-        ]
-        if due:
-            self.announced[due] = True
-            self.perform(self.node.on_tasks(due, now))  # together: one rebuild, one AddTask batch
-        waiting = [t.arrival for j, t in enumerate(self.fleet.tasks) if not self.announced[j]]
-        self.next_arrival = min(waiting, default=np.inf)
+        if elapsed < self.next_arrival:
+            return
+        self.perform(self.node.on_tasks(self.arrivals.due(elapsed), now))
+        self.next_arrival = self.arrivals.next_at
 
     def submitted(self, now: float) -> None:
         """Tasks the launcher accepted (``swarm.submit``): commit them through the log."""

@@ -58,6 +58,7 @@ from experiments.central import (
     with_central,
 )
 from swarm import wire
+from swarm.arrivals import Arrivals
 from swarm.launch import Launch
 from swarm.lifecycle import run_until_stopped
 from swarm.scenario import Scenario, loads
@@ -180,8 +181,7 @@ class Process:
         """After the core stepped: record or act on what changed (subclasses)."""
 
     def perform(self, out: Any) -> None:
-        for to, msg in out.sends:
-            self.transport.send(to, wire.encode(msg))
+        self.transport.send_all((to, wire.encode(msg)) for to, msg in out.sends)
 
     def record(self, event: str, **fields: Any) -> None:
         line = {"t": round(time.time() - self.epoch, 6), "robot": self.id, "event": event, **fields}
@@ -223,15 +223,13 @@ class Allocator(Process):
             known,
             CentralConfig(),
         )
-        self.announced = known.copy()
+        self.arrivals = Arrivals(self.fleet.tasks)
 
     def tick(self, now: float) -> None:
-        elapsed = time.time() - self.epoch
-        for j, task in enumerate(self.fleet.tasks):
-            if not self.announced[j] and task.arrival <= elapsed:
-                self.announced[j] = True
-                self.perform(self.core.on_task(j, now))
-                self.changed(now)
+        due = self.arrivals.due(time.time() - self.epoch)
+        if due:
+            self.perform(self.core.on_tasks(due, now))
+            self.changed(now)
         super().tick(now)
 
     def changed(self, now: float) -> None:

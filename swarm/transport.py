@@ -87,12 +87,8 @@ class Transport:
             p = extra.get(peer, 0.0)
             link.model = replace(model, loss=1 - (1 - model.loss) * (1 - p)) if p else model
 
-    def send(self, to: str, frame: bytes) -> None:
-        """Offer one frame to the link model towards ``to``."""
-        self.send_all(((to, frame),))
-
     def broadcast(self, peers: Iterable[str], frame: bytes) -> None:
-        """``send`` ``frame`` to each peer but this robot."""
+        """Send ``frame`` to each peer but this robot."""
         self.send_all((peer, frame) for peer in peers if peer != self.robot)
 
     def send_all(self, frames: Iterable[tuple[str, bytes]]) -> None:

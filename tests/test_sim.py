@@ -33,6 +33,7 @@ from consensus.async_cbba import AsyncBidder, AsyncConfig, Output
 from consensus.cbba import NONE, Bidder, BidState, apply_actions, resolve
 from consensus.cbba_fast import consensus, table1_action, table_arrays
 from consensus.errors import UsageError
+from consensus.fleet import Fleet
 from consensus.messages import BidTable
 from experiments.baselines import optimal
 from netsim.faults import FaultSchedule, random_schedule
@@ -296,6 +297,34 @@ def test_repairs_reach_all_neighbours_when_fanout_is_none_or_large():
     assert RepairRotation(1, rng).targets([]) == []
     with pytest.raises(UsageError):
         AsyncConfig(repair_fanout=0)
+
+
+def test_tasks_of_one_instant_reach_each_robot_in_one_call():
+    """As the live drivers announce them (``swarm.arrivals``): one ``on_tasks`` per
+    robot per arrival instant, so the first broadcast bids on all of them."""
+    from dataclasses import replace
+
+    base = random_fleet(5, 3, 5, tight=False)
+    arrivals = (0.0, 0.0, 2.0, 2.0, 2.0)
+    tasks = tuple(replace(t, arrival=a) for t, a in zip(base.tasks, arrivals))
+    fleet = Fleet(base.robots, tasks)
+    calls: list[tuple[int, float, list[int]]] = []
+
+    class Recording(AsyncBidder):
+        def on_tasks(self, tasks, now):
+            calls.append((self.robot, round(now, 6), list(tasks)))
+            return super().on_tasks(tasks, now)
+
+    def factory(sim, robot):
+        return Recording(fleet, robot, 2, sim.local(robot), known=sim.arrived, sole_writer=True)
+
+    graph = nx.complete_graph(3)
+    Simulator(
+        fleet, graph, 2, wire.encode, wire.decode, seed=1, core_factory=factory,
+        config=SimConfig(until=3.0),
+    ).run()  # fmt: skip
+    late = sorted(c for c in calls if c[1] > 0)
+    assert [(robot, tasks) for robot, _, tasks in late] == [(r, [2, 3, 4]) for r in range(3)]
 
 
 def test_receive_s_must_be_positive():
