@@ -18,6 +18,14 @@ changes is *when* they run and what a timestamp means.
   its last broadcast is at least ``holdoff_s`` old, else at the first tick
   after that (changes arriving in a burst are coalesced into one message;
   without it one task arrival sets off a storm of near-identical tables).
+  A change that adds a task to this robot's own bundle goes out at once
+  whatever the holdoff (``_bids_anew``): a new bid is news only this robot
+  has, and its rivals must hear it to contest it or, by naming it the winner,
+  acknowledge it (``consensus.robot``); what the holdoff coalesces is relayed
+  news.  Held off, a robot that won a task in the second round waited two
+  holdoffs for its acknowledgement.  A bundle only gains a task when a
+  rebuild finds one, so this adds no storm: in the simulator a 20-robot
+  batch sends fewer tables with it, because it settles sooner.
   Periodic rebroadcast every ``rebroadcast_s`` repairs losses.  It carries no
   change (``Output.repair``), so with ``repair_fanout`` the driver sends it to
   only that many neighbours, in turn (``netsim.topology.RepairRotation``):
@@ -304,10 +312,15 @@ class AsyncBidder:
         self.changed = inputs[:3] != before
         if not self.changed:
             return _NOTHING
-        if now - self.last_broadcast >= self.config.holdoff_s:
+        if now - self.last_broadcast >= self.config.holdoff_s or self._bids_anew(before):
             return self._broadcast(now)
         self.pending = True
         return _NOTHING
+
+    def _bids_anew(self, before: Fingerprint) -> bool:
+        """This change put a task in our bundle that was not in it before: a new bid of
+        our own, which goes out at once (module doc, "Broadcast on change")."""
+        return not set(self.bidder.bundle) <= set(before[2])
 
     def _nothing_to_add(self, inputs: tuple[Any, ...]) -> tuple[Any, ...] | None:
         """``inputs`` (the current ``_inputs()``) if ``build_bundle`` would add nothing,

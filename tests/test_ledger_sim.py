@@ -23,12 +23,14 @@ from swarm.campaign import campaign, run_seed
 from swarm.scenario import load
 from swarm.simulate import simulator
 
-RAFT_BUG_BUDGET = {"commit_without_quorum": 12, "skip_vote_term_check": 10}
+RAFT_BUG_BUDGET = {"commit_without_quorum": 12, "skip_vote_term_check": 38}
 """Each planted Raft bug is caught by the campaign within this many seeds (0, 1, ...).
-Measured over seeds 0-59: commit_without_quorum in 8 (first: seed 10; it was 12,
-first seed 2, before renewals were batched into one entry per leader tick: fewer
-entries, fewer chances for a lone leader's commit to diverge), as state machine
-safety; skip_vote_term_check in 6 (first: seed 1), as election safety.
+Measured over seeds 0-59: commit_without_quorum in 14 (first: seed 2), as state
+machine safety.  skip_vote_term_check, as election safety, in 16 of seeds 0-239
+(6.7 %; first: seed 37).  Which seeds catch a bug moves with any change to the
+message pattern, because the link models draw per message: before a robot's own
+new bids went out at once (``AsyncBidder._bids_anew``) it was 6 of seeds 0-59,
+first seed 1.
 The ledger's planted bugs are shown caught in tests/test_ledger_properties.py:
 robots only claim tasks their replica shows open, so in whole-system runs the
 ledger's own open check is rarely the last line of defence."""

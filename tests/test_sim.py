@@ -487,7 +487,8 @@ class PlainBidder(AsyncBidder):
         self.changed = self._fingerprint() != before
         if not self.changed:
             return Output()
-        if now - self.last_broadcast >= self.config.holdoff_s:
+        grew = not set(self.bidder.bundle) <= set(before[2])  # a new bid of its own
+        if grew or now - self.last_broadcast >= self.config.holdoff_s:
             return self._broadcast(now)
         self.pending = True
         return Output()

@@ -238,21 +238,41 @@ def test_tasks_arriving_together_go_out_as_one_table_and_one_append_per_peer():
     assert all(n.ledger.task_status(f"t{k}") is not None for n in swarm.nodes for k in range(3))
 
 
-def test_poll_sends_a_held_off_change_once_the_holdoff_has_passed_and_not_before():
+def test_a_new_bid_of_its_own_goes_out_at_once_whatever_the_holdoff():
     def fleet() -> Fleet:
         return Fleet((robot("r0", 0.0), robot("r1", 10.0)), (task("t0", 1.0), task("t1", 2.0)))
 
     swarm = Swarm(fleet, 2)
     swarm.run(1.0)
     node = swarm.nodes[0]
-    now = node.cbba.last_broadcast + 0.3  # past the holdoff, before the next repair
+    now = node.cbba.last_broadcast + 0.3
     assert node.on_tasks([0], now).broadcast is not None
-    assert node.on_tasks([1], now + 0.01).broadcast is None, "held off"
+    sent = node.on_tasks([1], now + 0.01).broadcast
+    assert sent is not None, "t1 entered the bundle: not held off"
+    assert {0, 1} <= {j for j, w in enumerate(sent.winners) if w == 0}
+    assert node.poll_due() is None
+
+
+def test_poll_sends_a_held_off_change_once_the_holdoff_has_passed_and_not_before():
+    """The held-off change is relayed news (r1 outbids r0 on t1), not a new bid of
+    r0's own, which would go out at once (``AsyncBidder._bids_anew``)."""
+
+    def fleet() -> Fleet:
+        return Fleet((robot("r0", 0.0), robot("r1", 10.0)), (task("t0", 1.0), task("t1", 9.0)))
+
+    swarm = Swarm(fleet, 2)
+    swarm.run(1.0)
+    node, rival = swarm.nodes
+    now = node.cbba.last_broadcast + 0.3  # past the holdoff, before the next repair
+    assert node.on_tasks([0, 1], now).broadcast is not None
+    assert set(node.cbba.bidder.bundle) == {0, 1}
+    table = rival.on_tasks([0, 1], now).broadcast
+    assert node.on_tables([table], now + 0.01).broadcast is None, "held off"
     due = node.poll_due()
     assert due == now + node.cbba.config.holdoff_s
     assert node.poll(due - 0.01).broadcast is None and node.poll_due() == due
     sent = node.poll(due + 1e-9).broadcast
-    assert sent is not None and {0, 1} <= {j for j, w in enumerate(sent.winners) if w == 0}
+    assert sent is not None and sent.winners == (0, 1)
     assert node.poll_due() is None
 
 
