@@ -91,6 +91,24 @@ def diameter(graph: nx.Graph) -> int | None:
     return int(nx.diameter(graph))
 
 
+def failure_timeout_for(graph: nx.Graph, fanout: int | None, one_hop_s: float) -> float:
+    """CBBA's ``failure_timeout_s`` sized for ``graph`` from the timeout for one hop.
+
+    The one-hop default (8 s: sixteen periods) keeps the odds that a link at 50 %
+    loss goes a whole timeout without news at 0.5**16.  News of a robot ``h`` hops
+    away is relayed ``h`` times, and with a repair fan-out a link carries a table
+    every ``ceil(degree / fanout)`` periods (``RepairRotation``): the timeout is
+    scaled by the hop diameter (the widest component's, if the graph is cut) and by
+    that many turns, which keeps those odds per hop.  Unscaled, a line of five at
+    50 % loss falsely suspected its far end, and re-auctioned its task, often enough
+    for a property test to find it."""
+    parts = nx.connected_components(graph)
+    widest = max((diameter(graph.subgraph(part)) or 0 for part in parts), default=0)
+    degree = max((d for _, d in graph.degree), default=0)
+    turns = 1 if fanout is None or degree == 0 else math.ceil(degree / fanout)
+    return one_hop_s * max(widest, 1) * turns
+
+
 class RepairRotation:
     """Who gets one robot's periodic rebroadcasts (``AsyncConfig.repair_fanout``): every
     neighbour, or ``fanout`` of them per rebroadcast taken in turn around the neighbour

@@ -86,6 +86,17 @@ on the full mesh, 4 rather than 8 took the idle CPU per agent from 2.0 % to 1.4 
 (``bench live``'s ``idle_cpu_pct``)."""
 
 
+def cbba_config(scenario: Scenario) -> AsyncConfig:
+    """The agents' CBBA: repairs to ``REPAIR_FANOUT`` neighbours, and the failure
+    detector as the scenario sets it, else one hop's timeout -- a live fleet talks over
+    a full graph by default, where news of every robot comes from every peer
+    (``swarm sim`` sizes it for sparse graphs too)."""
+    config = AsyncConfig(repair_fanout=REPAIR_FANOUT)
+    if scenario.failure_timeout_s is None:
+        return config
+    return replace(config, failure_timeout_s=scenario.failure_timeout_s)
+
+
 class Agent:
     def __init__(self, robot_id: str, run: Path) -> None:
         self.run, self.id = run, robot_id
@@ -102,7 +113,7 @@ class Agent:
         self.neighbours = [ids[n] for n in sorted(graph[self.index])]
         """CBBA tables go to the scenario topology's neighbours only, as in the
         simulator; Raft and other unicasts reach any robot directly."""
-        self.cbba = AsyncConfig(repair_fanout=REPAIR_FANOUT)
+        self.cbba = cbba_config(self.scenario)
         self.repairs = RepairRotation(
             self.cbba.repair_fanout, np.random.default_rng([self.config["seed"], self.index, 1])
         )

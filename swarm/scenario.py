@@ -1,7 +1,7 @@
 """Scenario files (TOML): the contract other programs write, read into core objects.
 
 Tables and keys (DESIGN §5, the foundation issue): ``[scenario]`` name, seed,
-duration_s, task_rate_per_s; ``[allocation]`` bundle_limit; ``[world]`` size,
+duration_s, task_rate_per_s; ``[allocation]`` bundle_limit, failure_timeout_s; ``[world]`` size,
 obstacles, docks, robot_radius; ``[network]`` topology, range_m, edges and the
 link model keys of ``netsim.links``; ``[[robots]]``; ``[[tasks]]``;
 ``[[faults]]``.  Unknown keys, wrong types, missing or duplicate ids and edges
@@ -36,6 +36,7 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
+from consensus.async_cbba import AsyncConfig
 from consensus.errors import UsageError
 from consensus.fleet import PRIORITY_VALUE, Fleet, Robot, Task
 from netsim.faults import FaultSchedule
@@ -48,7 +49,7 @@ STREAM_SALT = 0x5EED
 """Keeps the stream's draws apart from anything else seeded by the scenario seed."""
 TOP_LEVEL = {"scenario", "allocation", "world", "network", "robots", "tasks", "faults"}
 SCENARIO_KEYS = {"name", "seed", "duration_s", "task_rate_per_s"}
-ALLOCATION_KEYS = {"bundle_limit"}
+ALLOCATION_KEYS = {"bundle_limit", "failure_timeout_s"}
 WORLD_KEYS = {"size", "obstacles", "docks", "robot_radius"}
 TOPOLOGY_KEYS = {"topology", "range_m", "edges"}
 LINK_KEYS = set(MODEL_KEYS) | {"links"}
@@ -104,6 +105,10 @@ class Scenario:
     network: Network
     faults: FaultSchedule
     source: str = "<scenario>"
+    failure_timeout_s: float | None = None
+    """CBBA's failure detector (``AsyncConfig.failure_timeout_s``) as the file sets it;
+    None: the runner's default (``swarm sim`` sizes it for the graph:
+    ``netsim.topology.failure_timeout_for``)."""
 
     def fleet(self) -> Fleet:
         return Fleet(self.robots, self.tasks)
@@ -181,7 +186,22 @@ def _parse(raw: Mapping[str, Any], source: str) -> Scenario:
         network=_network(s.table(raw, "network", ""), [r.id for r in robots]),
         faults=FaultSchedule.from_config(s.tables(raw, "faults"), [r.id for r in robots]),
         source=source,
+        failure_timeout_s=_failure_timeout(alloc),
     )
+
+
+def _failure_timeout(alloc: Mapping[str, Any]) -> float | None:
+    """``[allocation] failure_timeout_s``: longer than CBBA's rebroadcast period."""
+    if "failure_timeout_s" not in alloc:
+        return None
+    timeout = s.number(alloc, "failure_timeout_s", "allocation", positive=True)
+    floor = AsyncConfig().rebroadcast_s
+    if timeout <= floor:
+        raise UsageError(
+            f"allocation.failure_timeout_s: expected more than the rebroadcast period "
+            f"({floor:g} s), got {timeout:g}"
+        )
+    return timeout
 
 
 def _robot(t: Mapping[str, Any], where: str) -> Robot:

@@ -17,9 +17,13 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import networkx as nx
+
+from consensus.async_cbba import AsyncConfig
 from consensus.errors import UsageError
 from netsim.faults import FaultSchedule
 from netsim.sim import SimConfig, SimResult, Simulator
+from netsim.topology import failure_timeout_for
 from swarm import wire
 from swarm.scenario import Scenario
 
@@ -77,10 +81,13 @@ def simulator(
     faults: FaultSchedule | None = None,
     observer: Any = None,
 ) -> Simulator:
-    """The scenario's fleet, graph, link models and faults (or ``faults``) in a Simulator."""
+    """The scenario's fleet, graph, link models and faults (or ``faults``) in a Simulator,
+    with CBBA's failure detector as the scenario sets it or sized for its graph
+    (``detector``)."""
+    graph = scenario.graph()
     return Simulator(
         scenario.fleet(),
-        scenario.graph(),
+        graph,
         scenario.bundle_limit,
         wire.encode,
         wire.decode,
@@ -88,9 +95,21 @@ def simulator(
         link=scenario.network.link,
         overrides=dict(scenario.network.overrides),
         faults=scenario.faults if faults is None else faults,
-        config=config,
+        config=replace(config, cbba=detector(scenario, graph, config.cbba)),
         observer=observer,
     )
+
+
+def detector(scenario: Scenario, graph: nx.Graph, cbba: AsyncConfig) -> AsyncConfig:
+    """``cbba`` with the scenario's ``failure_timeout_s``, or with its own (one hop's)
+    scaled for the graph's diameter and repair fan-out (``failure_timeout_for``): on a
+    line or a sparse range graph news of a far robot is relayed several times, and
+    the one-hop timeout would suspect it falsely and re-auction its tasks.  A full
+    graph keeps the one-hop timeout."""
+    timeout = scenario.failure_timeout_s
+    if timeout is None:
+        timeout = failure_timeout_for(graph, cbba.repair_fanout, cbba.failure_timeout_s)
+    return replace(cbba, failure_timeout_s=timeout)
 
 
 def summary(result: SimResult, seed: int, until: float, wall: float) -> dict[str, Any]:

@@ -97,7 +97,7 @@ BAD = [
     ),
     pytest.param(
         doc(allocation={"limit": "2"}),
-        "allocation.limit: unknown key (expected one of bundle_limit)",
+        "allocation.limit: unknown key (expected one of bundle_limit, failure_timeout_s)",
         id="unknown-allocation-key",
     ),
     pytest.param(
@@ -517,6 +517,16 @@ BAD = [
         "world.robot_radius: expected a positive number, got 0",
         id="robot_radius-zero",
     ),
+    pytest.param(
+        doc(allocation={"failure_timeout_s": '"long"'}),
+        'allocation.failure_timeout_s: expected a positive number, got "long"',
+        id="failure_timeout-str",
+    ),
+    pytest.param(
+        doc(allocation={"failure_timeout_s": "0.5"}),
+        "allocation.failure_timeout_s: expected more than the rebroadcast period (0.5 s), got 0.5",
+        id="failure_timeout-within-a-period",
+    ),
 ]
 
 
@@ -738,6 +748,7 @@ def test_defaults(tmp_path: Path) -> None:
     assert (t.value, t.earliest, t.latest) == (60.0, 0.0, math.inf)
     assert (scenario.name, scenario.seed, scenario.duration_s) == ("scenario", 0, 30.0)
     assert (scenario.task_rate_per_s, scenario.bundle_limit) == (0.0, 3)
+    assert scenario.failure_timeout_s is None
     assert scenario.network.topology == "full"
     assert (scenario.network.range_m, scenario.network.edges) == (None, ())
     assert scenario.network.link == LinkModel() and dict(scenario.network.overrides) == {}
@@ -755,7 +766,7 @@ def test_written_values_are_read(tmp_path: Path) -> None:
         [robot(0, available_at="2", battery="55.5", max_payload="12", kind='"amr"')],
         [task(0, payload="3", discount="0.25", duration="4", arrival_s="1")],
         scenario={"name": '"s"', "seed": "9", "duration_s": "12", "task_rate_per_s": "0.5"},
-        allocation={"bundle_limit": "2"},
+        allocation={"bundle_limit": "2", "failure_timeout_s": "20"},
         world={
             "size": "[10, 20]",
             "obstacles": "[[[1, 1], [2, 1], [2, 2]]]",
@@ -775,6 +786,7 @@ def test_written_values_are_read(tmp_path: Path) -> None:
         0.5,
         2,
     )
+    assert s.failure_timeout_s == 20.0
     assert s.world.size == (10.0, 20.0) and s.world.robot_radius == 0.25
     assert s.world.obstacles == (((1.0, 1.0), (2.0, 1.0), (2.0, 2.0)),)
     assert s.world.docks == ((0.5, 0.5),)
@@ -905,3 +917,15 @@ def test_a_stream_without_tasks_to_copy_is_refused(tmp_path: Path) -> None:
     text = doc([robot(0)], [], scenario={"task_rate_per_s": "0.5"})
     with pytest.raises(ScenarioError, match="task_rate_per_s: a stream needs"):
         load_text(tmp_path, text)
+
+
+def test_live_agents_take_the_failure_timeout_the_scenario_sets(tmp_path: Path) -> None:
+    from consensus.async_cbba import AsyncConfig
+    from swarm.agent import REPAIR_FANOUT, cbba_config
+
+    default = cbba_config(load_text(tmp_path, doc([robot(0)])))
+    assert default == AsyncConfig(repair_fanout=REPAIR_FANOUT)
+    chosen = cbba_config(
+        load_text(tmp_path, doc([robot(0)], allocation={"failure_timeout_s": "20"}))
+    )
+    assert (chosen.failure_timeout_s, chosen.repair_fanout) == (20.0, REPAIR_FANOUT)

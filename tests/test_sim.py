@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+from collections import Counter
 
 import networkx as nx
 import numpy as np
@@ -39,7 +40,7 @@ from experiments.baselines import optimal
 from netsim.faults import FaultSchedule, random_schedule
 from netsim.links import LinkModel
 from netsim.sim import SimConfig, Simulator
-from netsim.topology import RepairRotation, diameter
+from netsim.topology import RepairRotation, failure_timeout_for
 from swarm import wire
 from tests.fleets import random_fleet, random_graph
 from tests.reference import assert_bidder_invariants, may_take, rescore
@@ -137,21 +138,68 @@ def test_repairs_sent_to_a_few_neighbours_in_turn_still_agree(case, link, fanout
 
 
 def detector_for(graph: nx.Graph, fanout: int | None) -> tuple[AsyncConfig, float]:
-    """The failure detector dimensioned for ``graph``, and how much later it settles.
-
-    ``failure_timeout_s`` (8 s: sixteen periods, so at 50 % loss a lone link goes a
-    whole timeout without news with odds 0.5**16) covers one hop.  News of a robot
-    ``h`` hops away is relayed ``h`` times, and with a fan-out a link carries a table
-    every ``ceil(degree / fanout)`` periods: the timeout is scaled by both, which keeps
-    those odds per hop.  Unscaled, a line of five at 50 % loss falsely suspected its
-    far end (and re-auctioned its task) often enough for this property to find it.
-    The settling bound grows by twice the extra timeout: a crash's detection, and the
+    """The failure detector dimensioned for ``graph`` (``failure_timeout_for``), and how
+    much later it settles: twice the extra timeout -- a crash's detection, and the
     quiet window that defines convergence."""
     base = AsyncConfig()
-    turns = 1 if fanout is None else math.ceil(max(d for _, d in graph.degree) / fanout)
-    timeout = base.failure_timeout_s * (diameter(graph) or 1) * turns
+    timeout = failure_timeout_for(graph, fanout, base.failure_timeout_s)
     config = AsyncConfig(repair_fanout=fanout, failure_timeout_s=timeout)
     return config, 2 * (timeout - base.failure_timeout_s)
+
+
+def test_the_failure_timeout_grows_with_hops_and_fanout_turns():
+    one_hop = AsyncConfig().failure_timeout_s
+    assert failure_timeout_for(nx.complete_graph(6), None, one_hop) == one_hop
+    assert failure_timeout_for(nx.path_graph(5), None, one_hop) == 4 * one_hop
+    assert failure_timeout_for(nx.star_graph(6), 2, one_hop) == 2 * 3 * one_hop
+    assert failure_timeout_for(nx.star_graph(6), 6, one_hop) == 2 * one_hop
+    cut = nx.union(nx.path_graph(4), nx.path_graph(2), rename=("a", "b"))
+    assert failure_timeout_for(cut, None, one_hop) == 3 * one_hop  # the widest part's
+    assert failure_timeout_for(nx.empty_graph(3), 2, one_hop) == one_hop
+
+
+def line_of_five(extra: str = "") -> str:
+    robots = "".join(
+        f'[[robots]]\nid = "r{i}"\nposition = [{10 * i}.0, 0.0]\nskills = ["s"]\nspeed = 1.0\n'
+        for i in range(5)
+    )
+    tasks = "".join(
+        f'[[tasks]]\nid = "t{j}"\nposition = [{7 * j}.0, 3.0]\nskill = "s"\nduration = 1.0\n'
+        for j in range(6)
+    )
+    return (
+        f"[scenario]\nseed = 1\nduration_s = 120.0\n[allocation]\nbundle_limit = 2\n{extra}\n"
+        f'[network]\ntopology = "line"\nloss = 0.5\n{robots}{tasks}'
+    )
+
+
+def test_swarm_sim_sizes_the_detector_so_a_lossy_line_suspects_nobody(monkeypatch):
+    """``swarm sim`` on a line of five at 50 % loss: news of the far end is relayed
+    four times, and the one-hop timeout (what the scenario may still ask for)
+    suspects live robots, re-auctioning their tasks; sized for the line, no one."""
+    from consensus import async_cbba
+    from swarm.scenario import loads
+    from swarm.simulate import simulator
+
+    suspicions = Counter()
+    suspect = async_cbba.AsyncBidder._suspect
+
+    def counted(self, robot):
+        suspicions[self.robot, robot] += 1
+        suspect(self, robot)
+
+    monkeypatch.setattr(async_cbba.AsyncBidder, "_suspect", counted)
+    one_hop = AsyncConfig().failure_timeout_s
+    found = {}
+    for extra, timeout in (("", 4 * one_hop), (f"failure_timeout_s = {one_hop}", one_hop)):
+        suspicions.clear()
+        for seed in range(12):
+            sim = simulator(loads(line_of_five(extra)), seed=seed, config=SimConfig(until=120.0))
+            assert sim.config.cbba.failure_timeout_s == timeout
+            assert sim.run().converged, f"seed={seed} {extra!r}"
+        found[timeout] = sum(suspicions.values())
+    assert found[4 * one_hop] == 0, found
+    assert found[one_hop] > 0, found  # the hazard is real: without it this test proves nothing
 
 
 def agree_after_the_last_heal(case, link, fanout=None):
