@@ -367,7 +367,9 @@ class RobotNode:
         """Propose a forwarded (or own) command, if this robot leads.  Junk and
         non-ledger messages are refused and counted (``forwards_refused``): the
         bytes would otherwise reach every replica's log.  A Renew waits for the
-        next ``Renewals`` batch (``_flush_renewals``).  Any other command is
+        next ``Renewals`` batch (``_flush_renewals``), unless it is the robot's first
+        lease (it joined, or rejoined after an Expire): a robot without a lease may
+        not start the work it claims, so that Renew goes at once.  Any other command is
         proposed once per term: a retry of a command this leader already appended
         -- committed or not -- is dropped, so slow commits under load do not fill
         the log with copies.  Its sender retries because it has not *applied* the
@@ -387,7 +389,7 @@ class RobotNode:
         if isinstance(command, Expire) and command.robot not in self._expirable(now):
             self.counts["expires_refused"] += 1  # see _retry: only this leader's own view
             return
-        if isinstance(command, Renew):
+        if isinstance(command, Renew) and self.ledger.lease_deadline(command.robot) is not None:
             self.renewal_batch[command.robot] = command
             return
         term, index = self.in_flight.get(data, (-1, -1))

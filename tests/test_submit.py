@@ -304,6 +304,23 @@ def test_a_leader_refuses_junk_forwards_and_batches_renewals():
     assert all(n.ledger.is_live(r) for n in swarm.nodes for r in ("r0", "r1", "r2"))
 
 
+def test_a_first_lease_is_proposed_at_once_not_with_the_renewal_batch():
+    """A robot without a lease may not start the work it claims, so the leader
+    proposes its first Renew at once; later ones wait for the batch (above).  Batched,
+    the first leases were applied three ticks after the Joins."""
+    swarm = Swarm(three_robots, 3)
+    ids = [n.id for n in swarm.nodes]
+    for _ in range(100):
+        swarm.run(TICK)
+        leader = next((n for n in swarm.nodes if n.raft.role == "leader"), None)
+        if leader is not None and all(leader.ledger.robot_spec(r) for r in ids):
+            break
+    assert leader is not None, "no leader with every robot joined in 10 s"
+    assert all(leader.ledger.lease_deadline(r) is None for r in ids)
+    swarm.run(TICK)  # each robot sees its Join applied and asks for a lease
+    assert all(n.ledger.lease_deadline(r) is not None for n in swarm.nodes for r in ids)
+
+
 def test_a_leader_refuses_a_forwarded_expire_its_own_view_does_not_support():
     """An Expire is its leader's decision on its own clock and renewals seen.  Forwarded
     -- a deposed leader's retry, or a lying robot -- for a robot this leader has seen
