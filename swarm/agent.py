@@ -56,7 +56,7 @@ from consensus.fleet import Fleet, Task, with_slots
 from consensus.messages import KIND_OF, BidTable
 from consensus.robot import NodeConfig, RobotNode
 from netsim.sim import default_voters
-from netsim.topology import RepairRotation
+from netsim.topology import RepairRotation, holdoff_for
 from swarm import wire
 from swarm.arrivals import Arrivals
 from swarm.drive import TICK_S, Driver
@@ -87,11 +87,13 @@ on the full mesh, 4 rather than 8 took the idle CPU per agent from 2.0 % to 1.4 
 
 
 def cbba_config(scenario: Scenario) -> AsyncConfig:
-    """The agents' CBBA: repairs to ``REPAIR_FANOUT`` neighbours, and the failure
-    detector as the scenario sets it, else one hop's timeout -- a live fleet talks over
-    a full graph by default, where news of every robot comes from every peer
-    (``swarm sim`` sizes it for sparse graphs too)."""
+    """The agents' CBBA: repairs to ``REPAIR_FANOUT`` neighbours; the holdoff sized for
+    the scenario's graph (``netsim.topology.holdoff_for``: longer beyond 20 robots on a
+    full mesh); the failure detector as the scenario sets it, else one hop's timeout
+    -- a live fleet talks over a full graph by default, where news of every robot
+    comes from every peer (``swarm sim`` sizes it for sparse graphs too)."""
     config = AsyncConfig(repair_fanout=REPAIR_FANOUT)
+    config = replace(config, holdoff_s=holdoff_for(scenario.graph(), config.holdoff_s))
     if scenario.failure_timeout_s is None:
         return config
     return replace(config, failure_timeout_s=scenario.failure_timeout_s)

@@ -23,7 +23,7 @@ from consensus.async_cbba import AsyncConfig
 from consensus.errors import UsageError
 from netsim.faults import FaultSchedule
 from netsim.sim import SimConfig, SimResult, Simulator
-from netsim.topology import failure_timeout_for
+from netsim.topology import failure_timeout_for, holdoff_for
 from swarm import wire
 from swarm.scenario import Scenario
 
@@ -82,8 +82,7 @@ def simulator(
     observer: Any = None,
 ) -> Simulator:
     """The scenario's fleet, graph, link models and faults (or ``faults``) in a Simulator,
-    with CBBA's failure detector as the scenario sets it or sized for its graph
-    (``detector``)."""
+    with CBBA's holdoff and failure detector sized for its graph (``sized``)."""
     graph = scenario.graph()
     return Simulator(
         scenario.fleet(),
@@ -95,21 +94,25 @@ def simulator(
         link=scenario.network.link,
         overrides=dict(scenario.network.overrides),
         faults=scenario.faults if faults is None else faults,
-        config=replace(config, cbba=detector(scenario, graph, config.cbba)),
+        config=replace(config, cbba=sized(scenario, graph, config.cbba)),
         observer=observer,
     )
 
 
-def detector(scenario: Scenario, graph: nx.Graph, cbba: AsyncConfig) -> AsyncConfig:
-    """``cbba`` with the scenario's ``failure_timeout_s``, or with its own (one hop's)
-    scaled for the graph's diameter and repair fan-out (``failure_timeout_for``): on a
-    line or a sparse range graph news of a far robot is relayed several times, and
-    the one-hop timeout would suspect it falsely and re-auction its tasks.  A full
-    graph keeps the one-hop timeout."""
+def sized(scenario: Scenario, graph: nx.Graph, cbba: AsyncConfig) -> AsyncConfig:
+    """``cbba`` sized for the graph, as the live agents size it and more:
+
+    * the holdoff grows with the degree beyond a 20-robot mesh (``holdoff_for``);
+    * the failure detector is the scenario's ``failure_timeout_s``, or ``cbba``'s own
+      (one hop's) scaled for the graph's diameter and repair fan-out
+      (``failure_timeout_for``): on a line or a sparse range graph news of a far
+      robot is relayed several times, and the one-hop timeout would suspect it
+      falsely and re-auction its tasks.  A full graph keeps the one-hop timeout."""
     timeout = scenario.failure_timeout_s
     if timeout is None:
         timeout = failure_timeout_for(graph, cbba.repair_fanout, cbba.failure_timeout_s)
-    return replace(cbba, failure_timeout_s=timeout)
+    holdoff = holdoff_for(graph, cbba.holdoff_s)
+    return replace(cbba, failure_timeout_s=timeout, holdoff_s=holdoff)
 
 
 def summary(result: SimResult, seed: int, until: float, wall: float) -> dict[str, Any]:

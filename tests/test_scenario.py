@@ -929,3 +929,16 @@ def test_live_agents_take_the_failure_timeout_the_scenario_sets(tmp_path: Path) 
         load_text(tmp_path, doc([robot(0)], allocation={"failure_timeout_s": "20"}))
     )
     assert (chosen.failure_timeout_s, chosen.repair_fanout) == (20.0, REPAIR_FANOUT)
+
+
+def test_live_agents_hold_off_longer_on_a_mesh_beyond_twenty_robots(tmp_path: Path) -> None:
+    from consensus.async_cbba import AsyncConfig
+    from swarm.agent import cbba_config
+
+    base = AsyncConfig().holdoff_s
+    twenty = doc([robot(n) for n in range(20)])
+    assert cbba_config(load_text(tmp_path, twenty)).holdoff_s == base
+    forty = doc([robot(n) for n in range(39)])
+    assert cbba_config(load_text(tmp_path, forty)).holdoff_s == pytest.approx(2 * base)
+    line = doc([robot(n) for n in range(39)], network={"topology": '"line"'})
+    assert cbba_config(load_text(tmp_path, line)).holdoff_s == base

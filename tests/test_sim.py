@@ -40,7 +40,7 @@ from experiments.baselines import optimal
 from netsim.faults import FaultSchedule, random_schedule
 from netsim.links import LinkModel
 from netsim.sim import SimConfig, Simulator
-from netsim.topology import RepairRotation, failure_timeout_for
+from netsim.topology import HOLDOFF_CAP_S, RepairRotation, failure_timeout_for, holdoff_for
 from swarm import wire
 from tests.fleets import random_fleet, random_graph
 from tests.reference import assert_bidder_invariants, may_take, rescore
@@ -156,6 +156,16 @@ def test_the_failure_timeout_grows_with_hops_and_fanout_turns():
     cut = nx.union(nx.path_graph(4), nx.path_graph(2), rename=("a", "b"))
     assert failure_timeout_for(cut, None, one_hop) == 3 * one_hop  # the widest part's
     assert failure_timeout_for(nx.empty_graph(3), 2, one_hop) == one_hop
+
+
+def test_the_holdoff_grows_with_the_degree_beyond_a_twenty_robot_mesh():
+    base = AsyncConfig().holdoff_s
+    for graph in (nx.empty_graph(1), nx.path_graph(5), nx.complete_graph(20)):
+        assert holdoff_for(graph, base) == base
+    assert holdoff_for(nx.complete_graph(39), base) == pytest.approx(2 * base)
+    assert holdoff_for(nx.complete_graph(100), base) == HOLDOFF_CAP_S
+    assert holdoff_for(nx.complete_graph(100), 0.4) == 0.4, "never below the base"
+    assert HOLDOFF_CAP_S < AsyncConfig().rebroadcast_s
 
 
 def line_of_five(extra: str = "") -> str:
