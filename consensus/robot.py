@@ -368,14 +368,14 @@ class RobotNode:
         non-ledger messages are refused and counted (``forwards_refused``): the
         bytes would otherwise reach every replica's log.  A Renew waits for the
         next ``Renewals`` batch (``_flush_renewals``), unless it is the robot's first
-        lease (it joined, or rejoined after an Expire): a robot without a lease may
-        not start the work it claims, so that Renew goes at once.  Any other command is
-        proposed once per term: a retry of a command this leader already appended
-        -- committed or not -- is dropped, so slow commits under load do not fill
-        the log with copies.  Its sender retries because it has not *applied* the
-        command yet, which the log already brings it (at 100 robots the log held
-        708 claims for 200 tasks).  The retry still matters after a
-        leader change: a new term has a new ``in_flight``."""
+        lease (``_first_lease``: it joined, or comes back after an Expire): a robot
+        without a lease may not start the work it claims, so that Renew goes at once.
+        Any other command is proposed once per term: a retry of a command this
+        leader already appended -- committed or not -- is dropped, so slow commits
+        under load do not fill the log with copies.  Its sender retries because it
+        has not *applied* the command yet, which the log already brings it (at 100
+        robots the log held 708 claims for 200 tasks).  The retry still matters
+        after a leader change: a new term has a new ``in_flight``."""
         if self.raft.role != "leader":
             return  # the sender retries; it will learn the new leader from heartbeats
         try:
@@ -389,7 +389,7 @@ class RobotNode:
         if isinstance(command, Expire) and command.robot not in self._expirable(now):
             self.counts["expires_refused"] += 1  # see _retry: only this leader's own view
             return
-        if isinstance(command, Renew) and self.ledger.lease_deadline(command.robot) is not None:
+        if isinstance(command, Renew) and not self._first_lease(command.robot):
             self.renewal_batch[command.robot] = command
             return
         term, index = self.in_flight.get(data, (-1, -1))
@@ -397,6 +397,14 @@ class RobotNode:
             self.counts["retries_deduplicated"] += 1
             return
         self._propose(data)
+
+    def _first_lease(self, robot: str) -> bool:
+        """A robot the ledger knows (it joined) that holds no live lease: its Renew goes
+        at once.  An unknown id's Renews still wait for the batch, so made-up ids
+        cannot turn into one log entry each."""
+        return (
+            self.ledger.robot_spec(robot) is not None and self.ledger.lease_deadline(robot) is None
+        )
 
     def _propose(self, data: bytes) -> None:
         """Queue a proposal; the handler's end proposes the queue as one batch

@@ -319,6 +319,10 @@ def test_a_first_lease_is_proposed_at_once_not_with_the_renewal_batch():
     assert all(leader.ledger.lease_deadline(r) is None for r in ids)
     swarm.run(TICK)  # each robot sees its Join applied and asks for a lease
     assert all(n.ledger.lease_deadline(r) is not None for n in swarm.nodes for r in ids)
+    before = leader.raft.last_index
+    ghost = Renew(robot="ghost", sent_at=swarm.now, lease_s=3.0)  # never joined
+    swarm.perform(leader, leader.on_message(Forward(command=wire.encode(ghost)), 0, "r1"))
+    assert leader.raft.last_index == before, "an unknown id waits for the batch"
 
 
 def test_a_leader_refuses_a_forwarded_expire_its_own_view_does_not_support():
