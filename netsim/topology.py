@@ -91,6 +91,11 @@ def diameter(graph: nx.Graph) -> int | None:
     return int(nx.diameter(graph))
 
 
+def max_degree(graph: nx.Graph) -> int:
+    """The largest number of neighbours any robot has (0 for no robots or no links)."""
+    return max((d for _, d in graph.degree), default=0)
+
+
 def failure_timeout_for(graph: nx.Graph, fanout: int | None, one_hop_s: float) -> float:
     """CBBA's ``failure_timeout_s`` sized for ``graph`` from the timeout for one hop.
 
@@ -104,7 +109,7 @@ def failure_timeout_for(graph: nx.Graph, fanout: int | None, one_hop_s: float) -
     for a property test to find it."""
     parts = nx.connected_components(graph)
     widest = max((diameter(graph.subgraph(part)) or 0 for part in parts), default=0)
-    degree = max((d for _, d in graph.degree), default=0)
+    degree = max_degree(graph)
     turns = 1 if fanout is None or degree == 0 else math.ceil(degree / fanout)
     return one_hop_s * max(widest, 1) * turns
 
@@ -130,7 +135,7 @@ def holdoff_for(graph: nx.Graph, base_s: float) -> float:
     in 80 s (p50 29 s, from 54 s) and 50 agents' 100 in 5.1 s (from 8.5 s), in two
     runs of that command before and after.  Scaling with the degree keeps what each
     robot receives near what 20 robots send each other, whatever the fleet's size."""
-    degree = max((d for _, d in graph.degree), default=0)
+    degree = max_degree(graph)
     scaled = base_s * degree / HOLDOFF_DEGREE
     return max(base_s, min(scaled, HOLDOFF_CAP_S))
 

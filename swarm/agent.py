@@ -48,6 +48,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import networkx as nx
 import numpy as np
 
 from consensus.async_cbba import AsyncConfig, Output
@@ -86,14 +87,14 @@ on the full mesh, 4 rather than 8 took the idle CPU per agent from 2.0 % to 1.4 
 (``bench live``'s ``idle_cpu_pct``)."""
 
 
-def cbba_config(scenario: Scenario) -> AsyncConfig:
+def cbba_config(scenario: Scenario, graph: nx.Graph) -> AsyncConfig:
     """The agents' CBBA: repairs to ``REPAIR_FANOUT`` neighbours; the holdoff sized for
-    the scenario's graph (``netsim.topology.holdoff_for``: longer beyond 20 robots on a
+    the scenario's ``graph`` (``netsim.topology.holdoff_for``: longer beyond 20 robots on a
     full mesh); the failure detector as the scenario sets it, else one hop's timeout
     -- a live fleet talks over a full graph by default, where news of every robot
     comes from every peer (``swarm sim`` sizes it for sparse graphs too)."""
     config = AsyncConfig(repair_fanout=REPAIR_FANOUT)
-    config = replace(config, holdoff_s=holdoff_for(scenario.graph(), config.holdoff_s))
+    config = replace(config, holdoff_s=holdoff_for(graph, config.holdoff_s))
     if scenario.failure_timeout_s is None:
         return config
     return replace(config, failure_timeout_s=scenario.failure_timeout_s)
@@ -115,7 +116,7 @@ class Agent:
         self.neighbours = [ids[n] for n in sorted(graph[self.index])]
         """CBBA tables go to the scenario topology's neighbours only, as in the
         simulator; Raft and other unicasts reach any robot directly."""
-        self.cbba = cbba_config(self.scenario)
+        self.cbba = cbba_config(self.scenario, graph)
         self.repairs = RepairRotation(
             self.cbba.repair_fanout, np.random.default_rng([self.config["seed"], self.index, 1])
         )

@@ -23,6 +23,7 @@ from pathlib import Path
 import networkx as nx
 import pytest
 
+from consensus.async_cbba import AsyncConfig
 from consensus.errors import UsageError
 from consensus.fleet import PRIORITY_VALUE
 from netsim.links import LinkModel
@@ -919,26 +920,29 @@ def test_a_stream_without_tasks_to_copy_is_refused(tmp_path: Path) -> None:
         load_text(tmp_path, text)
 
 
-def test_live_agents_take_the_failure_timeout_the_scenario_sets(tmp_path: Path) -> None:
-    from consensus.async_cbba import AsyncConfig
-    from swarm.agent import REPAIR_FANOUT, cbba_config
+def agent_cbba(scenario: Scenario) -> AsyncConfig:
+    """The live agents' CBBA for ``scenario``, on its own graph (as ``Agent`` builds it)."""
+    from swarm.agent import cbba_config
 
-    default = cbba_config(load_text(tmp_path, doc([robot(0)])))
+    return cbba_config(scenario, scenario.graph())
+
+
+def test_live_agents_take_the_failure_timeout_the_scenario_sets(tmp_path: Path) -> None:
+    from swarm.agent import REPAIR_FANOUT
+
+    default = agent_cbba(load_text(tmp_path, doc([robot(0)])))
     assert default == AsyncConfig(repair_fanout=REPAIR_FANOUT)
-    chosen = cbba_config(
+    chosen = agent_cbba(
         load_text(tmp_path, doc([robot(0)], allocation={"failure_timeout_s": "20"}))
     )
     assert (chosen.failure_timeout_s, chosen.repair_fanout) == (20.0, REPAIR_FANOUT)
 
 
 def test_live_agents_hold_off_longer_on_a_mesh_beyond_twenty_robots(tmp_path: Path) -> None:
-    from consensus.async_cbba import AsyncConfig
-    from swarm.agent import cbba_config
-
     base = AsyncConfig().holdoff_s
     twenty = doc([robot(n) for n in range(20)])
-    assert cbba_config(load_text(tmp_path, twenty)).holdoff_s == base
+    assert agent_cbba(load_text(tmp_path, twenty)).holdoff_s == base
     forty = doc([robot(n) for n in range(39)])
-    assert cbba_config(load_text(tmp_path, forty)).holdoff_s == pytest.approx(2 * base)
+    assert agent_cbba(load_text(tmp_path, forty)).holdoff_s == pytest.approx(2 * base)
     line = doc([robot(n) for n in range(39)], network={"topology": '"line"'})
-    assert cbba_config(load_text(tmp_path, line)).holdoff_s == base
+    assert agent_cbba(load_text(tmp_path, line)).holdoff_s == base
