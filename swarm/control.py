@@ -112,7 +112,7 @@ class Control:
 
     def submit(self, tasks: Any) -> dict[str, Any]:
         """Tasks for the running swarm (``swarm.submit``): accepted ones go to the inbox."""
-        reply = self.source.submit(tasks, time.time() - self.launch.epoch)
+        reply = self.source.submit(tasks, self._now())
         for tid in reply["accepted"]:
             self._record("task_submitted", task=tid)
         for refusal in reply["refused"]:
@@ -141,17 +141,14 @@ class Control:
     def _signal(self, command: str, robot: str) -> dict[str, Any]:
         if robot not in self.launch.procs:
             raise UsageError(f"{command}: unknown robot {robot!r}")
-        kind = {"kill": "crash"}.get(command, command)
-        self.launch.transition(kind, robot)
-        self._record(TRANSITION_EVENTS[kind], robot=robot)
+        self._transition({"kill": "crash"}.get(command, command), robot)
         return {"ok": True}
 
     def _play(self) -> None:
         """The scenario's fault schedule (``swarm.live_faults``): signal, respawn, cut."""
         done = len(self.faults.applied)
-        for kind, robot in self.faults.step(time.time() - self.launch.epoch):
-            self.launch.transition(kind, robot)
-            self._record(TRANSITION_EVENTS[kind], robot=robot)
+        for kind, robot in self.faults.step(self._now()):
+            self._transition(kind, robot)
         for fault in self.faults.applied[done:]:
             if fault.kind not in TRANSITION_EVENTS:
                 self._record(fault.kind, robot=fault.robot, scheduled=True)
@@ -160,6 +157,20 @@ class Control:
             self.scheduled = net
             self.net["version"] += 1
             self._write_net()
+
+    def _transition(self, kind: str, robot: str) -> None:
+        """Signal (or respawn) one robot and record it, stamped so that the robot's
+        own events fall on the right side of the record: a resume or restart is
+        stamped *before* the signal (the robot can log nothing earlier), a crash or
+        pause after it (nothing later).  Stamped after a SIGCONT, a robot that
+        fenced itself at once could appear to have fenced while still paused."""
+        before = self._now()
+        self.launch.transition(kind, robot)
+        at = before if kind in ("resume", "restart") else self._now()
+        self._record(TRANSITION_EVENTS[kind], robot=robot, at=at)
+
+    def _now(self) -> float:
+        return time.time() - self.launch.epoch
 
     def _changed(self, event: str, **fields: Any) -> dict[str, Any]:
         self.net["version"] += 1
@@ -179,8 +190,11 @@ class Control:
         tmp.write_text(json.dumps(net))
         tmp.replace(self.run / "net.json")
 
-    def _record(self, event: str, robot: str | None = None, **fields: Any) -> None:
-        line = {"t": round(time.time() - self.launch.epoch, 6), "robot": robot, "event": event}
+    def _record(
+        self, event: str, robot: str | None = None, at: float | None = None, **fields: Any
+    ) -> None:
+        t = self._now() if at is None else at
+        line = {"t": round(t, 6), "robot": robot, "event": event}
         self.log.write(json.dumps({**line, **fields}, sort_keys=True) + "\n")
         self.log.flush()
 

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
-from swarm.control import fleet_health
+import json
+import time
+
+from swarm.control import TRANSITION_EVENTS, Control, fleet_health
 
 
 def status(health: str, applied: int, leader: str | None, term: int, **more) -> dict:
@@ -42,3 +45,33 @@ def test_fleet_health_names_leader_term_counts_and_orphans():
 def test_fleet_health_with_every_robot_down():
     view = fleet_health({"r0": status("failed", 5, "r0", 1)})
     assert (view["leader"], view["term"], view["tasks"], view["orphaned"]) == (None, None, {}, [])
+
+
+def test_a_resume_is_stamped_before_its_signal_and_a_pause_after(tmp_path):
+    """The trace checker reads the launcher's records against the robot's own
+    events: a robot can log nothing after its pause's record nor before its
+    resume's.  A resume stamped after SIGCONT let a robot that fenced itself at
+    once appear to have fenced while still paused (a CI failure of
+    ``test_sigstop_past_the_lease_fences_and_does_not_resume``)."""
+
+    class Launch:
+        epoch = time.time()
+        signalled: dict[str, float] = {}
+
+        def transition(self, kind: str, robot: str) -> None:
+            time.sleep(0.02)
+            self.signalled[kind] = time.time() - self.epoch
+            time.sleep(0.02)
+
+    control = object.__new__(Control)  # only the recording half, no sockets
+    control.launch = launch = Launch()
+    with open(tmp_path / "launcher.jsonl", "a", encoding="utf-8") as control.log:
+        for kind in ("pause", "resume", "crash", "restart"):
+            control._transition(kind, "r0")
+    records = [json.loads(line) for line in (tmp_path / "launcher.jsonl").read_text().splitlines()]
+    stamped = {r["event"]: r["t"] for r in records}
+    for kind in ("resume", "restart"):
+        assert stamped[TRANSITION_EVENTS[kind]] < launch.signalled[kind], kind
+    for kind in ("pause", "crash"):
+        assert stamped[TRANSITION_EVENTS[kind]] > launch.signalled[kind], kind
+    assert all(r["robot"] == "r0" for r in records)
