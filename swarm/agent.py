@@ -241,7 +241,7 @@ class Agent:
         end = self.epoch + float(self.config["duration_s"])
         while not self.stop and time.time() < end:
             frames = self.transport.receive(self.due(next_tick) - time.monotonic())
-            self.perform_all(self.deliver_all(frames))
+            self.deliver_all(frames)
             self.perform(self.node.poll(self.clock.now()))
             self.announce(self.clock.now())
             self.transport.flush()
@@ -300,32 +300,27 @@ class Agent:
         if net.get("estop"):
             self.perform(self.node.emergency_stop("launcher", now))
 
-    def deliver_all(self, frames: list[tuple[str, bytes]]) -> list[Output]:
-        """Step the node with one batch of frames: the control plane first (Raft,
-        forwarded commands, emergency stops, in arrival order), then CBBA with only
-        each sender's newest table of the batch -- a robot's table is its whole
-        state, so an older one carries nothing the newer does not (``coalesced``) --
-        merged together with one rebuild (``RobotNode.on_tables``).
-        Under load a batch holds many tables; this keeps a claim's Raft round trip
-        from queueing behind them, and the merges to one per peer."""
-        control: list[tuple[str, Any]] = []
-        tables: list[BidTable] = []
-        for sender, frame in self.newest_tables(frames):
-            msg = self.decoded(sender, frame)
-            if isinstance(msg, BidTable):
-                tables.append(msg)  # a stale one (reordered, spoofed) the core drops
-            elif msg is not None:
-                control.append((sender, msg))
+    def deliver_all(self, frames: list[tuple[str, bytes]]) -> None:
+        """Step the node with one batch of frames and perform what it asks: the control
+        plane first (Raft, forwarded commands, emergency stops, in arrival order), its
+        output persisted and sent at once; then CBBA with only each sender's newest
+        table of the batch -- a robot's table is its whole state, so an older one
+        carries nothing the newer does not (``coalesced``) -- merged together with
+        one rebuild (``RobotNode.on_tables``).
+        Under load a batch holds many tables.  Sending the Raft replies before a table
+        is even decoded keeps a claim's round trip (forward, append, acknowledgement,
+        commit: one hop each through a busy process) from waiting for the merges."""
+        control, tables = split_frames(frames)
+        self.transport.counts["coalesced"] += len(frames) - len(control) - len(tables)
+        messages = [(sender, self.decoded(sender, frame)) for sender, frame in control]
         now = self.clock.now()
-        outs = [self.node.on_message(msg, now, sender) for sender, msg in control]
-        if tables:
-            outs.append(self.node.on_tables(tables, now))
-        return outs
-
-    def newest_tables(self, frames: list[tuple[str, bytes]]) -> list[tuple[str, bytes]]:
-        kept = newest_tables(frames)
-        self.transport.counts["coalesced"] += len(frames) - len(kept)
-        return kept
+        self.perform_all(
+            [self.node.on_message(msg, now, sender) for sender, msg in messages if msg is not None]
+        )
+        read = [self.decoded(sender, frame) for sender, frame in tables]
+        bids = [msg for msg in read if isinstance(msg, BidTable)]  # a stale one the core drops
+        if bids:
+            self.perform(self.node.on_tables(bids, self.clock.now()))
 
     def decoded(self, sender: str, frame: bytes) -> Any:
         """One frame's message; None (counted) for junk or a stranger."""
@@ -416,16 +411,21 @@ class Agent:
         self.transport.close()
 
 
-def newest_tables(frames: list[tuple[str, bytes]]) -> list[tuple[str, bytes]]:
-    """``(sender, frame)``s in order, without the CBBA tables a later table of the same
-    sender supersedes, judged by the header alone (``wire.kind_of``).  A robot behind
-    on its reading finds hundreds of tables queued; decoding and merging only the last
-    of each keeps it -- and the Raft messages queued behind them -- from falling
-    further behind.  Tables come in the order the peer sent them unless a reorder
-    fault delays one; the core then drops the stale one."""
+def split_frames(
+    frames: list[tuple[str, bytes]],
+) -> tuple[list[tuple[str, bytes]], list[tuple[str, bytes]]]:
+    """``(sender, frame)``s split by the header alone (``wire.kind_of``): every frame
+    that is not a CBBA table -- Raft, forwards, junk (decoded later, counted) -- in
+    order, and the tables in order without those a later table of the same sender
+    supersedes.  A robot behind on its reading finds hundreds of tables queued;
+    decoding and merging only the last of each keeps it -- and the Raft messages
+    queued behind them -- from falling further behind.  Tables come in the order the
+    peer sent them unless a reorder fault delays one; the core then drops the stale one."""
     is_table = [wire.kind_of(frame) == TABLE_KIND for _, frame in frames]
     last = {frames[n][0]: n for n, table in enumerate(is_table) if table}
-    return [f for n, f in enumerate(frames) if not is_table[n] or last[f[0]] == n]
+    control = [f for n, f in enumerate(frames) if not is_table[n]]
+    tables = [f for n, f in enumerate(frames) if is_table[n] and last[f[0]] == n]
+    return control, tables
 
 
 class Clock:

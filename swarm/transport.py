@@ -34,7 +34,7 @@ POLL_LIMIT = 4096
 """Most frames read in one ``receive`` call, so one busy peer cannot starve the loop.
 Large, because a robot behind on its reading must reach the Raft messages queued
 behind peers' CBBA tables, most of which the agent then skips unread
-(``Agent.newest_tables``); reading a frame costs a few microseconds."""
+(``swarm.agent.split_frames``); reading a frame costs a few microseconds."""
 
 
 class Transport:

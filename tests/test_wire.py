@@ -753,10 +753,10 @@ def test_finite_floats_whose_sum_overflows_are_finite() -> None:
 
 
 def test_an_agent_reads_only_each_peers_last_table_of_a_batch() -> None:
-    """``swarm.agent.newest_tables``: older tables of a sender are skipped unread; every
+    """``swarm.agent.split_frames``: older tables of a sender are skipped unread; every
     other frame -- Raft, forwards, junk (decoded later, counted) -- is kept in order."""
     from consensus.robot import EStop
-    from swarm.agent import newest_tables
+    from swarm.agent import split_frames
 
     def table(sender: int, t: float) -> bytes:
         return wire.encode(
@@ -772,5 +772,5 @@ def test_an_agent_reads_only_each_peers_last_table_of_a_batch() -> None:
         ("r0", table(0, 2.0)),
         ("r1", table(1, 3.0)),
     ]
-    assert newest_tables(frames) == [frames[2], frames[3], frames[4], frames[5]]
-    assert newest_tables([]) == []
+    assert split_frames(frames) == ([frames[2], frames[3]], [frames[4], frames[5]])
+    assert split_frames([]) == ([], [])

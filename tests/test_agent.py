@@ -1,0 +1,70 @@
+"""One agent's batch of frames, without sockets or processes (``swarm.agent``)."""
+
+from __future__ import annotations
+
+from collections import Counter
+from types import SimpleNamespace
+from typing import Any
+
+from consensus.async_cbba import Output
+from consensus.messages import BidTable
+from consensus.robot import EStop
+from swarm import wire
+from swarm.agent import Agent, Clock
+
+
+class Transport:
+    def __init__(self) -> None:
+        self.sent: list[tuple[str, bytes]] = []
+        self.counts: Counter[str] = Counter()
+
+    def send_all(self, frames: Any) -> None:
+        self.sent.extend(frames)
+
+    def broadcast(self, targets: Any, frame: bytes) -> None:
+        self.sent.extend((to, frame) for to in targets)
+
+
+class Node:
+    """Answers every control message with one unicast; notes what was sent by the
+    time it is handed the tables."""
+
+    def __init__(self, transport: Transport) -> None:
+        self.transport, self.calls = transport, list[tuple[Any, ...]]()
+
+    def on_message(self, msg: Any, now: float, sender: str) -> Output:
+        self.calls.append(("message", sender, type(msg).__name__))
+        return Output(sends=((sender, EStop(origin="r2")),))
+
+    def on_tables(self, tables: Any, now: float) -> Output:
+        sent = [wire.decode(frame) for _, frame in self.transport.sent]
+        self.calls.append(("tables", [t.timestamps for t in tables], sent))
+        return Output()
+
+
+def table(sender: int, t: float) -> bytes:
+    return wire.encode(
+        BidTable(sender=sender, winning_bids=(1.0,), winners=(sender,), timestamps=(t, t, t))
+    )
+
+
+def test_raft_replies_leave_before_the_batchs_tables_are_read() -> None:
+    """A claim's commit is four hops through busy processes (forward, append,
+    acknowledgement, commit); at each, the reply must not wait for the merges of
+    the tables that arrived in the same batch."""
+    agent = object.__new__(Agent)  # the batch handling alone: no run directory, no socket
+    agent.transport = transport = Transport()
+    agent.node = node = Node(transport)
+    agent.clock, agent.fleet = Clock(), SimpleNamespace(robot_index={"r0": 0, "r1": 1, "r2": 2})
+    frames = [
+        ("r1", table(1, 1.0)),
+        ("r0", wire.encode(EStop(origin="r0"))),
+        ("r1", table(1, 2.0)),
+        ("r9", wire.encode(EStop(origin="r9"))),  # a stranger: counted, never handled
+    ]
+    agent.deliver_all(frames)
+    assert node.calls == [
+        ("message", "r0", "EStop"),
+        ("tables", [(2.0, 2.0, 2.0)], [EStop(origin="r2")]),  # the reply was already out
+    ]
+    assert transport.counts == Counter({"coalesced": 1, "dropped:unknown_sender": 1})
