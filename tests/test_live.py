@@ -156,18 +156,29 @@ def test_partitioned_minority_commits_nothing_and_all_converge_after_heal(tmp_pa
     assert majority <= {"amr-3", "drone-1", "arm-1"} | set(minority)
 
 
+def working(run: Launch, robot: str) -> str | None:
+    """The task ``robot`` is executing, by its own trace -- written and flushed event by
+    event, where its status file is up to a second old (a task finished since)."""
+    path, task = run.run / "trace" / f"{robot}.jsonl", None
+    for line in path.read_text().splitlines() if path.exists() else ():
+        if not line.endswith("}"):
+            break  # the line being written now: the events before it are all there are
+        event = json.loads(line)
+        if event["event"] == "task_started":
+            task = event["task"]
+        elif event["event"] in ("task_completed", "fenced", "lease_expired", "estop"):
+            task = None
+    return task
+
+
 def test_sigstop_past_the_lease_fences_and_does_not_resume(tmp_path, monkeypatch):
     monkeypatch.setenv("SWARM_HOME", str(tmp_path / "home"))
     run = default_run(36.0)
     run.start()
-    victim = None
+    victim = task = None
     try:
-
-        def someone_works() -> bool:
-            return any(s.get("task") for s in run.statuses().values())
-
-        assert until(someone_works, 15), "no robot started a task"
-        victim, status = next((r, s) for r, s in run.statuses().items() if s.get("task"))
+        assert until(lambda: any(working(run, r) for r in run.procs), 15), "no robot started a task"
+        victim, task = next((r, t) for r in run.procs if (t := working(run, r)))
         run.control.handle({"cmd": "pause", "robot": victim})
         time.sleep(8.0)  # lease 3 s, plus drift margin and expiry: long past
         run.control.handle({"cmd": "resume", "robot": victim})
@@ -175,7 +186,6 @@ def test_sigstop_past_the_lease_fences_and_does_not_resume(tmp_path, monkeypatch
         summary = finish(run, tmp_path)
     assert summary["violations"] == 0, summary["problems"]
     events = traces.read(summary["trace"])
-    task = status["task"]
     resumed = next(e["t"] for e in events if e["event"] == "robot_resumed" and e["robot"] == victim)
     mine_after = [
         e for e in events if e["robot"] == victim and e["t"] >= resumed and e.get("task") == task
