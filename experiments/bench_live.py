@@ -51,7 +51,12 @@ cores)); ``idle_cpu_pct``, the mean CPU % per agent over the second half of the
 wait before the batch (from /proc samples every ``SAMPLE_S``): the fleet's cost
 of standing still -- renewals, heartbeats, repairs, ticks -- which every robot
 pays whatever it does.  With the default ``--batch-at 3`` that half may hold the
-election; ``--batch-at 20`` measures a settled fleet.  Third table: the
+election; ``--batch-at 20`` measures a settled fleet.  ``burst_cpu_util``: the
+agents' CPU seconds / (window x cores) over ``burst_window_s``, the shortest
+sampled window holding the batch and the last first claim (samples are
+``SAMPLE_S`` apart, so at 20 robots the window is longer than the burst and the
+figure a lower bound): 1.0 is every core busy with the agents while the claims
+are being made.  Third table: the
 time-to-claim split into its parts (``claim_split``, p50 of each over the
 ``claims`` that committed): ``win_p50_ms`` (batch to the claimer's CBBA win --
 the announcement and the CBBA rounds), ``ack_p50_ms`` (won to proposed) and
@@ -111,8 +116,8 @@ CLAIM_COLUMNS = (
     " p50_ms p95_ms violations"
 ).split()
 RESOURCE_COLUMNS = (
-    "robots msgs_per_s idle_cpu_pct cpu_s_mean cpu_s_max cpu_s_reaped cpu_util rss_mb_mean"
-    " rss_mb_max"
+    "robots msgs_per_s idle_cpu_pct cpu_s_mean cpu_s_max cpu_s_reaped cpu_util burst_cpu_util"
+    " burst_window_s rss_mb_mean rss_mb_max"
 ).split()
 SPLIT_COLUMNS = "robots claims win_p50_ms ack_p50_ms commit_p50_ms".split()
 RATIO_COLUMNS = (
@@ -310,6 +315,17 @@ class Sampler:
         (t0, cpu0), (t1, cpu1) = inside[0], inside[-1]
         return 100.0 * (cpu1 - cpu0) / (t1 - t0) / max(processes, 1)
 
+    def enclosing(self, start: float, end: float) -> tuple[float, float]:
+        """CPU seconds of all sampled PIDs and wall seconds between the last sample at
+        or before ``start`` and the first at or after ``end``: the shortest sampled
+        window holding all of ``[start, end]`` (nan, nan without one)."""
+        before = [(t, cpu) for t, cpu in self.history if t <= start]
+        after = [(t, cpu) for t, cpu in self.history if t >= end]
+        if not before or not after:
+            return math.nan, math.nan
+        (t0, cpu0), (t1, cpu1) = before[-1], after[0]
+        return cpu1 - cpu0, t1 - t0
+
 
 @dataclass
 class Observed:
@@ -427,6 +443,9 @@ def _row(
     waits = [t - setup.batch_at for t in first_claims(events).values()]
     complete = len(waits) == n_tasks
     cpu = list(seen.sampler.cpu_s.values()) or [math.nan]
+    all_claims = max(waits) if complete else setup.limit
+    batch = run.epoch + setup.batch_at
+    burst_cpu, burst_s = seen.sampler.enclosing(batch, batch + all_claims)
     peak = [kb / 1024 for kb in seen.sampler.peak_kb.values()] or [math.nan]
     leaders = [float(e["t"]) for e in events if e["event"] == "leader_elected"]
     split = claim_split(events, setup.batch_at)
@@ -439,7 +458,7 @@ def _row(
         "leader_s": min(leaders) if leaders else math.nan,
         "committed": f"{len(waits)}/{n_tasks}",
         "all_committed": complete,
-        "all_claims_s": max(waits) if complete else setup.limit,
+        "all_claims_s": all_claims,
         "p50_ms": _percentile(waits, 50) * 1e3,
         "p95_ms": _percentile(waits, 95) * 1e3,
         "msgs_per_s": final_sent(events) / max(seen.stopped - run.epoch, 1e-9),
@@ -450,6 +469,8 @@ def _row(
         "cpu_s_max": max(cpu),
         "cpu_s_reaped": seen.reaped_cpu_s,
         "cpu_util": seen.reaped_cpu_s / ((seen.stopped - seen.started) * (os.cpu_count() or 1)),
+        "burst_cpu_util": burst_cpu / (burst_s * (os.cpu_count() or 1)),
+        "burst_window_s": burst_s,
         "rss_mb_mean": float(np.mean(peak)),
         "rss_mb_max": max(peak),
         "violations": len(traces.check(events)),

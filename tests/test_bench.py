@@ -205,6 +205,8 @@ def test_live_three_robots_commit_every_claim_and_leave_no_process(capsys, monke
     assert float(row["all_claims_s"]) * 1e3 + 0.5 >= float(row["p95_ms"])
     assert float(row["msgs_per_s"]) > 0 and float(row["rss_mb_max"]) > 0
     assert float(row["cpu_s_mean"]) > 0 and float(row["cpu_s_reaped"]) > 0
+    assert float(row["burst_cpu_util"]) > 0  # the agents worked on the batch
+    assert float(row["burst_window_s"]) >= float(row["all_claims_s"]) - 0.0005  # it holds it
     assert ratios[0]["all_claims_s_vs_base"] == "1.000"
     (launch,) = launched
     assert len(launch.procs) == 3 and not launch.run.exists()  # run directory removed
@@ -241,3 +243,14 @@ def test_idle_cpu_is_the_slope_between_the_window_samples():
     assert sampler.cpu_pct(0.5, 2.0, processes=2) == pytest.approx(25.0)  # 0.5 s of CPU in 1 s
     assert sampler.cpu_pct(0.0, 3.0, processes=1) == pytest.approx(400 / 3)
     assert math.isnan(sampler.cpu_pct(1.5, 2.5, processes=2))  # one sample inside
+
+
+def test_the_burst_window_is_the_shortest_sampled_one_holding_it():
+    """``burst_cpu_util``'s window: from the last sample at or before the batch to the
+    first at or after the last claim."""
+    from experiments import bench_live
+
+    sampler = bench_live.Sampler(history=[(0.0, 0.0), (1.0, 0.5), (2.0, 1.0), (3.0, 4.0)])
+    assert sampler.enclosing(1.5, 2.5) == (3.5, 2.0)  # samples at 1.0 and 3.0
+    assert sampler.enclosing(1.0, 2.0) == (0.5, 1.0)  # samples exactly at the ends
+    assert all(math.isnan(v) for v in sampler.enclosing(1.5, 3.5))  # nothing after 3.5
