@@ -33,6 +33,15 @@ changes is *when* they run and what a timestamp means.
   holds -- so a loss is still repaired by whoever hears the news first, while a
   quiet fleet sends N x fanout frames a period rather than N x degree (at 100
   robots on a full mesh, 9,900 a period).  Changes always go to every neighbour.
+* Narrow relays (``AsyncConfig.narrow_relays``, for a full mesh only): a change
+  that is news relayed from others alone -- no bid, bundle or release of this
+  robot's own changed since its last broadcast (``own_news``) -- goes to the
+  robots it newly names as winners (``Output.named``: their acknowledgement,
+  ``consensus.robot``) and to the repair rotation's pick, not to every
+  neighbour: on a full mesh everyone else heard the news from its source.  A
+  loss is repaired by the rotation, as a periodic rebroadcast's is.  At 100
+  live agents it took the frames sent by 40 % (``bench live``).  On a sparse
+  graph relays are how news crosses it, so there every change goes to all.
 * Failure detector: if ``s_im`` has not advanced for ``failure_timeout_s`` on
   this robot's clock, robot m is suspected: every task it is believed to win
   is reset here and re-auctioned.  Table 1 cannot bring the dead claim back,
@@ -94,6 +103,12 @@ class AsyncConfig:
     carries a table every ceil(degree / fanout) periods: where news has no other path,
     scale ``failure_timeout_s`` by that (``netsim.topology.RepairRotation``)."""
 
+    narrow_relays: bool = False
+    """On a full mesh only: a change that is relayed news alone goes to the robots it
+    newly names as winners and the repair rotation, not to every neighbour (see
+    "Narrow relays").  On a sparse graph relays carry news between robots out of each
+    other's range, so it must stay False there."""
+
     def __post_init__(self) -> None:
         if not (0 <= self.holdoff_s < self.rebroadcast_s < self.failure_timeout_s):
             raise UsageError("need 0 <= holdoff_s < rebroadcast_s < failure_timeout_s")
@@ -118,6 +133,10 @@ class Output:
     persist: tuple[Any, ...] = ()
     events: tuple[dict[str, Any], ...] = ()
     repair: bool = False
+    named: tuple[int, ...] | None = None
+    """A change that is relayed news alone (``AsyncConfig.narrow_relays``): the robots
+    it newly names as winners, who are to get it with the repair rotation's pick.
+    None: every neighbour gets the change (or the rotation, for a repair)."""
 
 
 _NOTHING = Output()
@@ -156,6 +175,10 @@ class AsyncBidder:
         """Did the last handler change winners, bids or bundle?"""
         self.pending = False
         """A change not yet broadcast (held off)."""
+        self.own_news = False
+        """Since the last broadcast our own bids, bundle or releases changed."""
+        self.named: set[int] = set()
+        """Robots newly named as winners in our table since the last broadcast."""
         self.closed = np.zeros(fleet.n_tasks, dtype=bool)
         """Tasks out of the auction for good (claimed or done, by the ledger): a peer's
         table naming a winner must not make them known again."""
@@ -174,6 +197,7 @@ class AsyncBidder:
     def on_start(self, now: float) -> Output:
         """Build a first bundle from the tasks known at start, and announce it."""
         self.bidder.build_bundle()
+        self.own_news = True
         return self._broadcast(now)
 
     def on_task(self, task: int, now: float) -> Output:
@@ -222,6 +246,9 @@ class AsyncBidder:
         self._heard(state.timestamps > initial, now)
         if rebuild is None:
             return _NOTHING
+        if self.config.narrow_relays:
+            moved = state.winners != np.frombuffer(before[1], dtype=np.int64)
+            self.named.update(state.winners[moved].tolist())
         return self._after_change(now, before, rebuild=rebuild)
 
     def _merge(self, msg: BidTable, bids: bytes, winners: bytes) -> bool | None:
@@ -312,6 +339,7 @@ class AsyncBidder:
         self.changed = inputs[:3] != before
         if not self.changed:
             return _NOTHING
+        self.own_news = self.own_news or self._own_news(before)
         if now - self.last_broadcast >= self.config.holdoff_s or self._bids_anew(before):
             return self._broadcast(now)
         self.pending = True
@@ -348,10 +376,27 @@ class AsyncBidder:
         can_win = bidder.known[changed] & (bids > 0) & beats(bids, me, *rivals)
         return None if np.count_nonzero(can_win) else inputs  # as Bidder._best_task decides
 
+    def _own_news(self, before: Fingerprint) -> bool:
+        """Did this change touch a task we win (before or after it) or our bundle?  Our
+        bids and releases are news only we have; the rest was relayed to us."""
+        if tuple(self.bidder.bundle) != before[2]:
+            return True
+        state, me = self.state, self.robot
+        was = np.frombuffer(before[1], dtype=np.int64)
+        ours = (was == me) | (state.winners == me)
+        moved = (state.winners != was) | (
+            state.winning_bids.view(np.int64) != np.frombuffer(before[0], dtype=np.int64)
+        )
+        return bool(np.any(ours & moved))
+
     def _broadcast(self, now: float, repair: bool = False) -> Output:
-        self.last_broadcast, self.pending = now, False
+        named = None
+        if self.config.narrow_relays and not repair and not self.own_news:
+            named = tuple(sorted(self.named - {self.robot, NONE}))
+        self.last_broadcast, self.pending, self.own_news = now, False, False
+        self.named = set()
         self.heard_at[self.robot] = now
-        return Output(self.bidder.message(now), repair=repair)
+        return Output(self.bidder.message(now), repair=repair, named=named)
 
     def _fingerprint(self) -> Fingerprint:
         return (

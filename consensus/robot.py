@@ -567,6 +567,8 @@ class RobotNode:
         j = self.fleet.task_index[task_id]
         self.cbba.bidder.known[j] = False
         self.cbba.closed[j] = True
+        if finished_by == self.id or (j in self.cbba.bidder.bundle and holder != self.id):
+            self.cbba.own_news = True  # our bundle changes under us: news only we have
         if finished_by == self.id:
             self.cbba.bidder.retire(j)
         elif j in self.cbba.bidder.bundle and holder != self.id:
@@ -580,6 +582,7 @@ class RobotNode:
         the sender says none of a task the receiver thought it won -> update)."""
         for j in self.cbba.bidder.bundle:
             self.cbba.state.winners[j], self.cbba.state.winning_bids[j] = NONE, 0.0
+        self.cbba.own_news = True
         self.cbba.bidder.release_outbid()
 
     def _reopen(self, task_id: str, expired: str | None) -> None:
@@ -728,6 +731,11 @@ class RobotNode:
         if out.broadcast is not None:
             self._out.broadcast = out.broadcast
             self._out.changes |= not out.repair
+            if not out.repair:
+                if out.named is None:
+                    self._out.full = True
+                else:
+                    self._out.named.update(out.named)
 
     def _event(self, event: str, **fields: Any) -> None:
         self._out.events.append({"event": event, **fields})
@@ -736,8 +744,9 @@ class RobotNode:
         self._propose_queued(now)
         out, self._out = self._out, _Collector()
         repair = out.broadcast is not None and not out.changes
+        named = None if repair or out.full else tuple(sorted(out.named))
         return Output(
-            out.broadcast, tuple(out.sends), tuple(out.persist), tuple(out.events), repair
+            out.broadcast, tuple(out.sends), tuple(out.persist), tuple(out.events), repair, named
         )
 
     @property
@@ -758,6 +767,10 @@ class _Collector:
     broadcast: BidTable | None = None
     changes: bool = False
     """Some broadcast relayed here was not a repair: the one sent is not either."""
+    full: bool = False
+    """Some change relayed here goes to every neighbour: the one sent does too."""
+    named: set[int] = field(default_factory=set)
+    """Otherwise: the robots the narrowed changes named (``Output.named``)."""
     sends: list[tuple[str, Any]] = field(default_factory=list)
     persist: list[Ready] = field(default_factory=list)
     events: list[dict[str, Any]] = field(default_factory=list)

@@ -121,6 +121,13 @@ HOLDOFF_CAP_S = 0.3
 periodic rebroadcast (0.5 s)."""
 
 
+def is_full_mesh(graph: nx.Graph) -> bool:
+    """Every robot a neighbour of every other (``AsyncConfig.narrow_relays`` needs it)."""
+    n: int = graph.number_of_nodes()
+    edges: int = graph.number_of_edges()
+    return n > 1 and edges == n * (n - 1) // 2
+
+
 def holdoff_for(graph: nx.Graph, base_s: float) -> float:
     """CBBA's ``holdoff_s`` sized for ``graph``: ``base_s`` up to ``HOLDOFF_DEGREE``
     neighbours, then growing with the degree, at most ``HOLDOFF_CAP_S`` (and never

@@ -57,7 +57,7 @@ from consensus.fleet import Fleet, Task, with_slots
 from consensus.messages import KIND_OF, BidTable
 from consensus.robot import NodeConfig, RobotNode
 from netsim.sim import default_voters
-from netsim.topology import RepairRotation, holdoff_for
+from netsim.topology import RepairRotation, holdoff_for, is_full_mesh
 from swarm import wire
 from swarm.arrivals import Arrivals
 from swarm.drive import TICK_S, Driver
@@ -93,7 +93,7 @@ def cbba_config(scenario: Scenario, graph: nx.Graph) -> AsyncConfig:
     full mesh); the failure detector as the scenario sets it, else one hop's timeout
     -- a live fleet talks over a full graph by default, where news of every robot
     comes from every peer (``swarm sim`` sizes it for sparse graphs too)."""
-    config = AsyncConfig(repair_fanout=REPAIR_FANOUT)
+    config = AsyncConfig(repair_fanout=REPAIR_FANOUT, narrow_relays=is_full_mesh(graph))
     config = replace(config, holdoff_s=holdoff_for(graph, config.holdoff_s))
     if scenario.failure_timeout_s is None:
         return config
@@ -354,22 +354,27 @@ class Agent:
         with one fsync before any message leaves (etcd's batching of Readys); then
         events, unicasts, and the last CBBA table only -- a robot's table is its
         whole state, so a later one carries everything an earlier one did.  A table
-        that is only a periodic rebroadcast goes to ``REPAIR_FANOUT`` neighbours."""
+        that is only a periodic rebroadcast goes to ``REPAIR_FANOUT`` neighbours, and one
+        that is relayed news alone to them and the robots it newly names
+        (``AsyncConfig.narrow_relays``)."""
         done = [out for out in outs if out is not None]
         readies = [ready for out in done for ready in out.persist]
         if readies:
             self.wal.save_all(readies)
-        table, repair = None, True
+        table, repair, full, named = None, True, False, set[int]()
         for out in done:
             for event in out.events:
                 self.record(event.pop("event"), **event)
             self.transport.send_all((to, wire.encode(msg)) for to, msg in out.sends)
             if out.broadcast is not None:
                 table, repair = out.broadcast, repair and out.repair
+                if not out.repair:
+                    full = full or out.named is None
+                    named.update(out.named or ())
         if table is not None:
             targets = self.neighbours
-            if repair:
-                targets = self.repairs.targets(targets)
+            if repair or not full:
+                targets = narrowed(targets, self.repairs, named, self.fleet)
             self.transport.broadcast(targets, wire.encode(table))
 
     def record(self, event: str, **fields: Any) -> None:
@@ -409,6 +414,15 @@ class Agent:
         self.trace.close()
         self.wal.close()
         self.transport.close()
+
+
+def narrowed(
+    neighbours: list[str], repairs: RepairRotation, named: set[int], fleet: Fleet
+) -> list[str]:
+    """The neighbours a repair or narrowed change goes to: the rotation's pick and the
+    robots ``named`` (indices), in neighbour order."""
+    picked = set(repairs.targets(neighbours)) | {fleet.robots[k].id for k in named}
+    return [peer for peer in neighbours if peer in picked]
 
 
 def split_frames(

@@ -946,3 +946,11 @@ def test_live_agents_hold_off_longer_on_a_mesh_beyond_twenty_robots(tmp_path: Pa
     assert agent_cbba(load_text(tmp_path, forty)).holdoff_s == pytest.approx(2 * base)
     line = doc([robot(n) for n in range(39)], network={"topology": '"line"'})
     assert agent_cbba(load_text(tmp_path, line)).holdoff_s == base
+
+
+def test_live_agents_narrow_relayed_changes_on_a_full_mesh_only(tmp_path: Path) -> None:
+    mesh = doc([robot(n) for n in range(6)])
+    assert agent_cbba(load_text(tmp_path, mesh)).narrow_relays
+    line = doc([robot(n) for n in range(6)], network={"topology": '"line"'})
+    assert not agent_cbba(load_text(tmp_path, line)).narrow_relays
+    assert not agent_cbba(load_text(tmp_path, doc([robot(0)]))).narrow_relays

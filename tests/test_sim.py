@@ -18,6 +18,7 @@ The stated bound: SETTLE_BOUND_S = 30 virtual seconds after the last heal.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 from collections import Counter
 
@@ -34,7 +35,7 @@ from consensus.async_cbba import AsyncBidder, AsyncConfig, Output
 from consensus.cbba import NONE, Bidder, BidState, apply_actions, resolve
 from consensus.cbba_fast import consensus, table1_action, table_arrays
 from consensus.errors import UsageError
-from consensus.fleet import Fleet
+from consensus.fleet import Fleet, Robot, Task
 from consensus.messages import BidTable
 from experiments.baselines import optimal
 from netsim.faults import FaultSchedule, random_schedule
@@ -137,6 +138,55 @@ def test_repairs_sent_to_a_few_neighbours_in_turn_still_agree(case, link, fanout
     agree_after_the_last_heal(case, link, fanout)
 
 
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(fleets(8, 10).map(lambda case: (*case[:3], "full", case[4])), links, st.integers(1, 3))
+def test_narrow_relays_on_a_full_mesh_still_agree(case, link, fanout):
+    """``AsyncConfig.narrow_relays`` (the live agents' full mesh): relayed news goes only
+    to the winners it names and the repair rotation; every loss is still repaired --
+    by the rotation, which reaches each neighbour every ``ceil(d / fanout)`` periods --
+    within the bound, through crashes, partitions and heals."""
+    agree_after_the_last_heal(case, link, fanout, narrow=True)
+
+
+def test_a_relayed_change_names_only_its_new_winners():
+    """Robot 0 of three hears robot 1 win a task robot 0 cannot do: that change is news
+    for robot 1 alone (robot 0 acknowledges its bid) -- ``named`` is (1,).  Losing a
+    task of its own is news for everyone: ``named`` None, a full broadcast."""
+    robots = [
+        Robot(id=f"r{i}", position=(float(i), 0.0), speed=1.0, skills=frozenset(skills))
+        for i, skills in enumerate(("b", "ab", "ab"))
+    ]
+    tasks = [
+        Task(
+            id=f"t{j}",
+            position=(5.0, 0.0),
+            skill=skill,
+            value=10.0,
+            discount=0.0,
+            earliest=0.0,
+            latest=100.0,
+            duration=1.0,
+        )
+        for j, skill in enumerate("ab")
+    ]
+    fleet = Fleet(robots, tasks)
+    config = AsyncConfig(narrow_relays=True, repair_fanout=1)
+    me = AsyncBidder(fleet, 0, 2, 0.0, config=config, known=np.ones(2, dtype=bool))
+    first = me.on_start(0.0)
+    assert first.named is None and me.bidder.bundle == [1], "a first bundle: everyone"
+
+    def from_robot_1(bids: tuple[float, float], winners: tuple[int, int], t: float) -> BidTable:
+        return BidTable(sender=1, winning_bids=bids, winners=winners, timestamps=(0.0, t, 0.0))
+
+    relayed = me.on_messages([from_robot_1((50.0, 0.0), (1, NONE), 1.0)], 1.0)
+    assert relayed.broadcast is not None and relayed.named == (1,)
+    lost = me.on_messages([from_robot_1((50.0, 99.0), (1, 1), 2.0)], 2.0)
+    assert me.bidder.bundle == [] and lost.broadcast is not None and lost.named is None
+    plain = AsyncBidder(fleet, 0, 2, 0.0, config=AsyncConfig(), known=np.ones(2, dtype=bool))
+    plain.on_start(0.0)
+    assert plain.on_messages([from_robot_1((50.0, 0.0), (1, NONE), 1.0)], 1.0).named is None
+
+
 def detector_for(graph: nx.Graph, fanout: int | None) -> tuple[AsyncConfig, float]:
     """The failure detector dimensioned for ``graph`` (``failure_timeout_for``), and how
     much later it settles: twice the extra timeout -- a crash's detection, and the
@@ -212,11 +262,12 @@ def test_swarm_sim_sizes_the_detector_so_a_lossy_line_suspects_nobody(monkeypatc
     assert found[one_hop] > 0, found  # the hazard is real: without it this test proves nothing
 
 
-def agree_after_the_last_heal(case, link, fanout=None):
+def agree_after_the_last_heal(case, link, fanout=None, narrow=False):
     seed, n_robots, n_tasks, kind, limit = case
     cbba, later = detector_for(
         random_graph(seed, kind, random_fleet(seed, n_robots, n_tasks, tight=False)), fanout
     )
+    cbba = dataclasses.replace(cbba, narrow_relays=narrow)
     config = {"cbba": cbba}
     robots = [f"r{i}" for i in range(n_robots)]
     faults = random_schedule(robots, np.random.default_rng(seed), 2 * HEAL_BY_S, heal_by=HEAL_BY_S)
