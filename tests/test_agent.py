@@ -6,9 +6,12 @@ from collections import Counter
 from types import SimpleNamespace
 from typing import Any
 
+import numpy as np
+
 from consensus.async_cbba import Output
 from consensus.messages import BidTable
 from consensus.robot import EStop
+from netsim.topology import RepairRotation
 from swarm import wire
 from swarm.agent import Agent, Clock
 
@@ -68,3 +71,30 @@ def test_raft_replies_leave_before_the_batchs_tables_are_read() -> None:
         ("tables", [(2.0, 2.0, 2.0)], [EStop(origin="r2")]),  # the reply was already out
     ]
     assert transport.counts == Counter({"coalesced": 1, "dropped:unknown_sender": 1})
+
+
+def sending_agent(n_peers: int, fanout: int) -> tuple[Agent, Transport, list[str]]:
+    """An agent reduced to what ``perform_all`` reads: r0 with ``n_peers`` neighbours."""
+    ids = [f"r{k}" for k in range(n_peers + 1)]
+    agent = object.__new__(Agent)
+    agent.transport = transport = Transport()
+    agent.neighbours = ids[1:]
+    agent.repairs = RepairRotation(fanout, np.random.default_rng(0))
+    agent.fleet = SimpleNamespace(robots=[SimpleNamespace(id=i) for i in ids])
+    return agent, transport, ids
+
+
+def test_a_narrowed_change_goes_to_the_robots_it_names_and_the_rotation():
+    """``AsyncConfig.narrow_relays`` in the driver: named robots plus the repair
+    rotation's pick; any full change in the same batch goes to every neighbour."""
+    table = BidTable(sender=0, winning_bids=(1.0,), winners=(0,), timestamps=(1.0,) * 8)
+    agent, transport, ids = sending_agent(7, 2)
+    agent.perform_all([Output(broadcast=table, named=(6,))])
+    narrowed = {to for to, _ in transport.sent}
+    assert "r6" in narrowed and len(narrowed) in (2, 3), "r6 and the rotation's two"
+    transport.sent.clear()
+    agent.perform_all([Output(broadcast=table, named=(6,)), Output(broadcast=table)])
+    assert [to for to, _ in transport.sent] == ids[1:], "a full change: everyone"
+    transport.sent.clear()
+    agent.perform_all([Output(broadcast=table, repair=True)])
+    assert len(transport.sent) == 2, "a repair: the rotation's two"
