@@ -32,7 +32,8 @@ changes is *when* they run and what a timestamp means.
   news is relayed -- every table carries all the stamps and winners its sender
   holds -- so a loss is still repaired by whoever hears the news first, while a
   quiet fleet sends N x fanout frames a period rather than N x degree (at 100
-  robots on a full mesh, 9,900 a period).  Changes always go to every neighbour.
+  robots on a full mesh, 9,900 a period).  Changes go to every neighbour (but see
+  the next item).
 * Narrow relays (``AsyncConfig.narrow_relays``, for a full mesh only): a change
   that is news relayed from others alone -- no bid, bundle or release of this
   robot's own changed since its last broadcast (``own_news``) -- goes to the
