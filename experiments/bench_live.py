@@ -352,6 +352,7 @@ def run_case(n_robots: int, setup: LiveSetup) -> dict[str, Any]:
     try:
         run.start()
         _watch(run, seen, setup)
+        seen.sampler.sample([p.pid for p in run.procs.values()])  # after the last claim read
         ended = [robot for robot, p in run.procs.items() if p.poll() is not None]
         seen.exited = len(ended)
         _say_why(run, ended)
