@@ -143,6 +143,20 @@ class Output:
 _NOTHING = Output()
 
 
+def destination(broadcasts: Sequence[Output]) -> tuple[bool, tuple[int, ...] | None]:
+    """Where the one table a driver sends after several outputs goes (the last: a
+    table is its sender's whole state): ``(repair, named)`` -- a repair only if every
+    broadcast was one; a change narrowed to ``named`` only if no change among them
+    goes to every neighbour (``Output.named``); ``named`` None: to every neighbour
+    (or, for a repair, the rotation)."""
+    changes = [out for out in broadcasts if not out.repair]
+    if not changes:
+        return bool(broadcasts), None
+    if any(out.named is None for out in changes):
+        return False, None
+    return False, tuple(sorted({k for out in changes for k in out.named or ()}))
+
+
 Fingerprint = tuple[bytes, bytes, tuple[int, ...]]
 
 
@@ -340,7 +354,8 @@ class AsyncBidder:
         self.changed = inputs[:3] != before
         if not self.changed:
             return _NOTHING
-        self.own_news = self.own_news or self._own_news(before)
+        if self.config.narrow_relays and not self.own_news:
+            self.own_news = self._own_news(before)
         if now - self.last_broadcast >= self.config.holdoff_s or self._bids_anew(before):
             return self._broadcast(now)
         self.pending = True

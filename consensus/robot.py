@@ -66,7 +66,7 @@ from typing import Any
 
 import numpy as np
 
-from consensus.async_cbba import AsyncBidder, AsyncConfig, Output
+from consensus.async_cbba import AsyncBidder, AsyncConfig, Output, destination
 from consensus.cbba import NONE
 from consensus.errors import PeerError, UsageError
 from consensus.fleet import BATTERY_FLOOR, Fleet, FloatArray, Task
@@ -730,12 +730,7 @@ class RobotNode:
     def _relay(self, out: Output) -> None:
         if out.broadcast is not None:
             self._out.broadcast = out.broadcast
-            self._out.changes |= not out.repair
-            if not out.repair:
-                if out.named is None:
-                    self._out.full = True
-                else:
-                    self._out.named.update(out.named)
+            self._out.relayed.append(out)
 
     def _event(self, event: str, **fields: Any) -> None:
         self._out.events.append({"event": event, **fields})
@@ -743,8 +738,7 @@ class RobotNode:
     def _flush(self, now: float) -> Output:
         self._propose_queued(now)
         out, self._out = self._out, _Collector()
-        repair = out.broadcast is not None and not out.changes
-        named = None if repair or out.full else tuple(sorted(out.named))
+        repair, named = destination(out.relayed)
         return Output(
             out.broadcast, tuple(out.sends), tuple(out.persist), tuple(out.events), repair, named
         )
@@ -765,12 +759,8 @@ class RobotNode:
 @dataclass
 class _Collector:
     broadcast: BidTable | None = None
-    changes: bool = False
-    """Some broadcast relayed here was not a repair: the one sent is not either."""
-    full: bool = False
-    """Some change relayed here goes to every neighbour: the one sent does too."""
-    named: set[int] = field(default_factory=set)
-    """Otherwise: the robots the narrowed changes named (``Output.named``)."""
+    relayed: list[Output] = field(default_factory=list)
+    """CBBA's broadcasts this handler relayed: where the one sent goes (``destination``)."""
     sends: list[tuple[str, Any]] = field(default_factory=list)
     persist: list[Ready] = field(default_factory=list)
     events: list[dict[str, Any]] = field(default_factory=list)

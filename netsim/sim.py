@@ -486,8 +486,7 @@ class Simulator:
         if out.repair:
             targets = self.rotations[robot].targets(targets)
         elif out.named is not None:  # relayed news alone: the rotation and those it names
-            picked = set(self.rotations[robot].targets(targets)) | set(out.named)
-            targets = [dst for dst in targets if dst in picked]
+            targets = self.rotations[robot].narrowed(targets, out.named)
         for dst in targets:
             self._transmit(robot, dst, frame, cuts)
 

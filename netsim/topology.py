@@ -17,7 +17,7 @@ Nodes are robot indices ``0..N-1`` so that the cores' arrays index directly.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import TypeVar
 
 import networkx as nx
@@ -171,3 +171,9 @@ class RepairRotation:
             return list(neighbours)
         start, self.turn = self.turn % d, self.turn + fanout
         return [neighbours[(start + i) % d] for i in range(fanout)]
+
+    def narrowed(self, neighbours: Sequence[T], named: Iterable[T]) -> list[T]:
+        """A narrowed change's targets (``AsyncConfig.narrow_relays``): the next
+        rebroadcast's pick and the neighbours ``named``, in neighbour order."""
+        picked = set(self.targets(neighbours)) | set(named)
+        return [n for n in neighbours if n in picked]

@@ -51,7 +51,7 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
-from consensus.async_cbba import AsyncConfig, Output
+from consensus.async_cbba import AsyncConfig, Output, destination
 from consensus.errors import PeerError
 from consensus.fleet import Fleet, Task, with_slots
 from consensus.messages import KIND_OF, BidTable
@@ -361,21 +361,20 @@ class Agent:
         readies = [ready for out in done for ready in out.persist]
         if readies:
             self.wal.save_all(readies)
-        table, repair, full, named = None, True, False, set[int]()
         for out in done:
             for event in out.events:
                 self.record(event.pop("event"), **event)
             self.transport.send_all((to, wire.encode(msg)) for to, msg in out.sends)
-            if out.broadcast is not None:
-                table, repair = out.broadcast, repair and out.repair
-                if not out.repair:
-                    full = full or out.named is None
-                    named.update(out.named or ())
-        if table is not None:
-            targets = self.neighbours
-            if repair or not full:
-                targets = narrowed(targets, self.repairs, named, self.fleet)
-            self.transport.broadcast(targets, wire.encode(table))
+        broadcasts = [out for out in done if out.broadcast is not None]
+        if not broadcasts:
+            return
+        targets = self.neighbours
+        repair, named = destination(broadcasts)
+        if repair:
+            targets = self.repairs.targets(targets)
+        elif named is not None:
+            targets = self.repairs.narrowed(targets, [self.fleet.robots[k].id for k in named])
+        self.transport.broadcast(targets, wire.encode(broadcasts[-1].broadcast))
 
     def record(self, event: str, **fields: Any) -> None:
         line = {"t": round(time.time() - self.epoch, 6), "robot": self.id, "event": event, **fields}
@@ -414,15 +413,6 @@ class Agent:
         self.trace.close()
         self.wal.close()
         self.transport.close()
-
-
-def narrowed(
-    neighbours: list[str], repairs: RepairRotation, named: set[int], fleet: Fleet
-) -> list[str]:
-    """The neighbours a repair or narrowed change goes to: the rotation's pick and the
-    robots ``named`` (indices), in neighbour order."""
-    picked = set(repairs.targets(neighbours)) | {fleet.robots[k].id for k in named}
-    return [peer for peer in neighbours if peer in picked]
 
 
 def split_frames(

@@ -31,7 +31,7 @@ from scipy import stats
 
 from consensus import cbba_fast
 from consensus.allocation import Allocation
-from consensus.async_cbba import AsyncBidder, AsyncConfig, Output
+from consensus.async_cbba import AsyncBidder, AsyncConfig, Output, destination
 from consensus.cbba import NONE, Bidder, BidState, apply_actions, resolve
 from consensus.cbba_fast import consensus, table1_action, table_arrays
 from consensus.errors import UsageError
@@ -185,6 +185,18 @@ def test_a_relayed_change_names_only_its_new_winners():
     plain = AsyncBidder(fleet, 0, 2, 0.0, config=AsyncConfig(), known=np.ones(2, dtype=bool))
     plain.on_start(0.0)
     assert plain.on_messages([from_robot_1((50.0, 0.0), (1, NONE), 1.0)], 1.0).named is None
+
+
+def test_where_one_table_goes_after_several_outputs():
+    """``destination``: a repair only if all were; narrowed to the union of what the
+    changes name unless one of them goes to everyone."""
+    table = BidTable(sender=0, winning_bids=(1.0,), winners=(0,), timestamps=(1.0,))
+    repair, full = Output(broadcast=table, repair=True), Output(broadcast=table)
+    one, two = Output(broadcast=table, named=(2,)), Output(broadcast=table, named=(1, 2))
+    assert destination([repair, repair]) == (True, None)
+    assert destination([repair, one, two]) == (False, (1, 2))
+    assert destination([one, full, repair]) == (False, None)
+    assert destination([]) == (False, None)
 
 
 def detector_for(graph: nx.Graph, fanout: int | None) -> tuple[AsyncConfig, float]:
