@@ -15,12 +15,20 @@ sends ``Forward(command)`` to the one it knows, and retries every
 1. Every robot ``Join``s with its capabilities, then ``Renew``s its lease every
    ``renew_s``, stamping ``sent_at`` with its own clock.
 2. The robot claims the tasks of its path that the ledger shows open, in
-   path order and up to its capacity (the bundle limit), each once it is
-   *acknowledged* (``_acknowledged``): since it won the task, it has news of
-   every live robot able to do it, none of which beat it, and every such
-   neighbour it hears has sent a table naming it the winner -- or,
+   path order and up to its capacity (the bundle limit).  Its *rivals* for a
+   task (``_rivals``) are the live robots able to do it whose highest possible
+   bid (``scoring.ceiling_bids``: the bid with an empty path -- a bid only
+   falls as a path grows) beats its own: nobody else can ever take the task
+   from it in CBBA, whatever they learn or lose.  With no rival it claims at
+   once (``uncontested``); else once it is *acknowledged* (``_acknowledged``):
+   since it won the task, it has news of every rival, none of which beat it,
+   and every rival it hears has sent a table naming it the winner -- or,
    failing that, once it has held the task for ``claim_stable_s``.  It
-   proposes ``Claim(task, robot, bid)``, one in flight per task.  Wins are
+   proposes ``Claim(task, robot, bid)``, one in flight per task.  (Waiting for
+   every capable robot instead, the 20-robot batch of ``bench live`` claimed at
+   p50 66-179 ms in the simulator over seeds 1-4, committed score 0.97-1.00 of
+   sequential greedy's; skipping the robots that cannot win, 0-145 ms and
+   0.99-1.00.)  Wins are
    checked after every table as well as on every tick, so a claim leaves as
    soon as the last acknowledgement arrives.
 3. A committed claim takes the task out of the auction for everyone (CBBA no
@@ -65,9 +73,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from consensus.async_cbba import AsyncBidder, AsyncConfig, Output, destination
-from consensus.cbba import NONE
+from consensus.cbba import NONE, beats
 from consensus.errors import PeerError, UsageError
 from consensus.fleet import BATTERY_FLOOR, Fleet, FloatArray, Task
 from consensus.ledger import Applied, Ledger, LedgerBugs, relative_drift
@@ -95,6 +104,7 @@ from consensus.raft import (
     Ready,
 )
 from consensus.raft_types import BecameLeader
+from consensus.scoring import ceiling_bids
 
 Encode = Callable[[Any], bytes]
 Decode = Callable[[bytes], Any]
@@ -619,30 +629,45 @@ class RobotNode:
             if self.ledger.task_status(task) != "open" or f"claim:{task}" in self.pending:
                 continue
             held = now - self.won_since[j]
-            why = "acknowledged" if self._acknowledged(j, now) else "held"
-            if why == "acknowledged" or held >= self.config.claim_stable_s:
+            rivals = self._rivals(j)
+            why = (
+                "uncontested"
+                if not rivals.any()
+                else "acknowledged"
+                if self._acknowledged(j, rivals, now)
+                else "held"
+            )
+            if why != "held" or held >= self.config.claim_stable_s:
                 bid = float(self.cbba.state.winning_bids[j])
                 claim = Claim(task=task, robot=self.id, bid=bid, at=now)
                 self._submit(f"claim:{task}", claim, now)
                 self._event("claim_proposed", task=task, why=why, won_for=round(held, 6))
                 room -= 1
 
-    def _acknowledged(self, j: int, now: float) -> bool:
-        """Since this robot won ``j``: its own table holds news of every live robot
-        able to do ``j`` (``s_i[m]`` stamped after the win, so each rival's later
-        bids were weighed and none beat it -- reached through any number of hops),
-        and every recently heard neighbour able to do ``j`` named it the winner in a
-        table received after the win (they have seen the bid).  A robot able to do
-        nothing of ``j`` can never outbid it.  Nobody heard at all: not acknowledged."""
-        since, horizon = self.won_since[j], now - self.cbba.config.failure_timeout_s
-        can = self.fleet.capability[:, j].copy()
+    def _rivals(self, j: int) -> npt.NDArray[np.bool_]:
+        """The robots that could ever take ``j`` from us: able to do it, not suspected,
+        and with a highest possible bid on it (``scoring.ceiling_bids``: its bid with
+        an empty path) that beats ours.  A robot whose best bid cannot beat ours never
+        will, whatever it learns or loses."""
+        n = self.fleet.n_robots
+        ours = np.full(n, self.cbba.state.winning_bids[j])
+        ceiling = ceiling_bids(self.fleet, j)
+        can = self.fleet.capability[:, j] & ~self.cbba.suspected
         can[self.index] = False
-        stamps, suspected = self.cbba.state.timestamps, self.cbba.suspected
-        if np.any(can & ~suspected & (stamps < since)):
+        return can & beats(ceiling, np.arange(n), ours, np.full(n, self.index))
+
+    def _acknowledged(self, j: int, rivals: npt.NDArray[np.bool_], now: float) -> bool:
+        """Since this robot won ``j``: its own table holds news of every rival
+        (``_rivals``; ``s_i[m]`` stamped after the win, so each rival's later bids
+        were weighed and none beat it -- reached through any number of hops), and
+        every recently heard rival named it the winner in a table received after the
+        win (they have seen the bid).  Nobody heard at all: not acknowledged."""
+        since, horizon = self.won_since[j], now - self.cbba.config.failure_timeout_s
+        if np.any(rivals & (self.cbba.state.timestamps < since)):
             return False
         recent = {k: v for k, v in self.peer_tables.items() if v[2] >= horizon}
         return bool(recent) and all(
-            w[j] == self.index and at >= since for k, (w, _, at) in recent.items() if can[k]
+            w[j] == self.index and at >= since for k, (w, _, at) in recent.items() if rivals[k]
         )
 
     def _lease_duties(self, now: float) -> None:

@@ -54,6 +54,22 @@ class Bids:
     starts: FloatArray
 
 
+def ceiling_bids(fleet: Fleet, task: int) -> FloatArray:
+    """Every robot's highest possible bid on ``task`` (``-inf``: its window is out of
+    reach), whatever it already holds: its bid with an empty path, where the task
+    starts earliest.  Under either rule a bid is at most the task's own score at its
+    start (the retimed gain subtracts what the insertion delays, and bid warping only
+    lowers it), no start is earlier than the empty path's, and a score never rises
+    with a later start (``discount >= 0``).  Capability is not applied: mask with
+    ``fleet.capability``, which changes with batteries."""
+    start = np.maximum(
+        fleet.earliest[task],
+        fleet.available_at + fleet.robot_task_distance[:, task] / fleet.speed,
+    )
+    score = fleet.value[task] * np.exp(-fleet.discount[task] * (start - fleet.earliest[task]))
+    return np.where(start <= fleet.latest[task] + TIME_EPS, score, -np.inf)
+
+
 def task_score(fleet: Fleet, task: int, start: float) -> float:
     """Score of serving ``task`` starting at ``start``."""
     delay = start - fleet.earliest[task]

@@ -65,8 +65,9 @@ the baseline, the smallest N in ``--robots`` (5 in the default list), measured
 in the same run.  Numbers are measurements on this machine, never thresholds.
 
 What time-to-claim is made of: the task's announcement, CBBA rounds until
-the robot wins it, the acknowledgement (every capable peer's next table names
-it; ``consensus.robot``, module doc item 2), and one ledger commit (forward to
+the robot wins it, the acknowledgement (every rival's next table names it --
+the capable peers whose best bid could beat the winner's; none for an
+uncontested task; ``consensus.robot``, module doc item 2), and one ledger commit (forward to
 the leader, fsync, a voter quorum's fsync, the commit reaching the claimer).
 No robot claims a task before the leader's ``AddTask`` for it is applied; the
 leader proposes the batch's as one Raft batch on arrival, and the CBBA rounds

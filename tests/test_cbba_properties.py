@@ -13,12 +13,14 @@ import dataclasses
 import math
 
 import networkx as nx
+import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from consensus.allocation import Allocation
 from consensus.cbba import NONE, Bidder
 from consensus.fleet import Fleet, Robot
+from consensus.scoring import ceiling_bids
 from experiments.baselines import optimal
 from netsim.synchronous import run_synchronous
 from netsim.topology import diameter
@@ -206,3 +208,31 @@ def test_incapable_robots_never_win():
         assert all(may_take(fleet, r, fleet.task_index[t]) for t in path)
     assert sum(len(p) for p in result.allocation.paths.values()) > 0
     assert (fleet.capability[0] == False).all() and NONE == -1  # noqa: E712
+
+
+@SETTINGS
+@given(cases, st.sampled_from(["standard", "retimed"]), st.integers(0, 2**31))
+def test_no_bid_ever_beats_the_robots_ceiling(case, gain, order_seed):
+    """``scoring.ceiling_bids`` is what ``RobotNode`` trusts to skip the rivals that can
+    never outbid a winner, so no bid may exceed it: bundles grown one task at a time
+    with random tasks held out of reach by others, both bid rules, every task's next
+    bid checked before every insertion and every placed bid after."""
+    seed, n_robots, n_tasks, _, limit = case
+    fleet = random_fleet(seed, n_robots, n_tasks)
+    ceilings = np.array([ceiling_bids(fleet, j) for j in range(fleet.n_tasks)]).T
+    rng = np.random.default_rng(order_seed)
+    for robot in range(fleet.n_robots):
+        bidder = Bidder(fleet, robot, 1, gain)
+        held = rng.random(fleet.n_tasks) < 0.3
+        bidder.state.winning_bids[held] = 1e9  # out of reach: the bundle goes elsewhere
+        bidder.state.winners[held] = (robot + 1) % fleet.n_robots
+        capable = fleet.capability[robot]
+        for size in range(1, limit + 1):
+            bids = bidder._bids().bids
+            assert np.all(bids[capable] <= ceilings[robot, capable] + 1e-9), f"seed={seed} {gain}"
+            assert np.all(bids[~capable] == -np.inf), f"seed={seed}"
+            bidder.bundle_limit = size
+            if not bidder.build_bundle():
+                break
+        placed = ceilings[robot, bidder.bundle] + 1e-9
+        assert np.all(np.array(bidder.bundle_bids) <= placed), f"seed={seed} {gain}"

@@ -15,10 +15,15 @@ import sys
 
 import pytest
 
+from consensus.async_cbba import AsyncConfig
 from consensus.robot import NodeConfig
+from consensus.scoring import path_score, schedule
+from experiments.baselines import sga
+from experiments.bench_live import LiveSetup, batch_scenario
 from netsim.invariants import ExecutionChecker, Violation
 from netsim.sim import SimConfig, Simulator
 from swarm import wire
+from swarm.agent import REPAIR_FANOUT
 from swarm.campaign import campaign, run_seed
 from swarm.scenario import load
 from swarm.simulate import simulator
@@ -242,3 +247,37 @@ def test_swarm_sim_ledger_reports_claims_commits_rejections_reassignments(capsys
         assert isinstance(ledger[key], int), key
     assert ledger["claims_accepted"] >= ledger["completions"] > 0
     assert ledger["checked"] is True and ledger["tasks_done"] == ledger["completions"]
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_batch_claims_skip_only_rivals_that_cannot_win_and_keep_the_score(seed: int):
+    """The 20-robot batch of ``bench live``, simulated with the ledger: a robot claims
+    at once the tasks no capable robot could ever outbid it on (``uncontested``) and
+    waits for its rivals' acknowledgement on the rest.  Both kinds occur; no
+    uncontested claim is lost to another robot (its claimer's commits it); and the
+    committed allocation scores at least 0.95 of sequential greedy's (0.99-1.00 over
+    seeds 1-4; waiting for every capable robot, 0.97-1.00; acknowledging at once
+    rather than after the holdoff, 0.92-0.96)."""
+    scenario, _ = batch_scenario(20, LiveSetup(seed=seed))
+    fleet = scenario.fleet()
+    cbba = AsyncConfig(repair_fanout=REPAIR_FANOUT, narrow_relays=True)
+    config = SimConfig(until=6.0, ledger=NodeConfig(), cbba=cbba, check=True)
+    trace = simulator(scenario, seed=seed, config=config).run().trace
+    proposed = [e for e in trace if e["event"] == "claim_proposed"]
+    committed = {}
+    for e in trace:
+        if e["event"] == "claim_committed":
+            committed.setdefault(e["task"], e["robot"])
+    assert len(committed) == fleet.n_tasks, f"seed={seed}"
+    whys = {e["why"] for e in proposed}
+    assert {"uncontested", "acknowledged"} <= whys, f"seed={seed}: {whys}"
+    for e in proposed:
+        if e["why"] == "uncontested":
+            assert committed[e["task"]] == e["robot"], f"seed={seed} {e}"
+    paths: dict[int, list[int]] = {}
+    for task, robot in committed.items():  # in commit order
+        paths.setdefault(fleet.robot_index[robot], []).append(fleet.task_index[task])
+    score = sum(path_score(fleet, p, schedule(fleet, r, p) or []) for r, p in paths.items())
+    greedy = sga(fleet, scenario.bundle_limit)
+    best = sum(path_score(fleet, p, schedule(fleet, r, p) or []) for r, p in enumerate(greedy))
+    assert score >= 0.95 * best, f"seed={seed}: {score:.1f} vs greedy {best:.1f}"

@@ -346,14 +346,21 @@ def test_a_leader_refuses_a_forwarded_expire_its_own_view_does_not_support():
     assert not leader.ledger.is_live(victim) and leader.counts["expires_refused"] == 1
 
 
-@pytest.mark.parametrize("rival_skill", ["pick", "weld"])
-def test_a_claim_waits_for_news_of_every_capable_rival(rival_skill: str) -> None:
-    """r0 wins a task at once.  It is acknowledged (claimed at once) only if r2, silent
-    but not yet suspected, cannot do it; a capable r2 it has no news of since the win
-    could be outbidding it, so r0 claims only after holding it ``claim_stable_s``."""
+@pytest.mark.parametrize(
+    ("rival_skill", "rival_x", "expected"),
+    [("weld", 1.5, "uncontested"), ("pick", 60.0, "uncontested"), ("pick", 1.5, "held")],
+)
+def test_a_claim_waits_for_news_of_every_rival_that_could_outbid_it(
+    rival_skill: str, rival_x: float, expected: str
+) -> None:
+    """r0 wins a task 1 m away at once, while r2 is silent but not yet suspected.  It
+    claims at once if r2 cannot do the task, or could but never outbid r0 (from 60 m
+    its best bid is lower; r1, 29 m away, never could either); a capable r2 half a
+    metre from the task could be outbidding it, and r0 has no news of it since the
+    win, so r0 claims only after holding the task ``claim_stable_s``."""
 
     def fleet() -> Fleet:
-        robots = (robot("r0", 0.0), robot("r1", 30.0), robot("r2", 60.0, (rival_skill,)))
+        robots = (robot("r0", 0.0), robot("r1", 30.0), robot("r2", rival_x, (rival_skill,)))
         return with_slots(Fleet(robots, ()), 2)
 
     swarm = Swarm(fleet, 3)
@@ -364,7 +371,6 @@ def test_a_claim_waits_for_news_of_every_capable_rival(rival_skill: str) -> None
     swarm.run(3.0)
     [proposed] = [e for e in swarm.named("claim_proposed") if e["task"] == "near-r0"]
     assert proposed["robot"] == "r0"
-    expected = "acknowledged" if rival_skill == "weld" else "held"
     assert proposed["why"] == expected
     if expected == "held":
         assert proposed["won_for"] >= r0.config.claim_stable_s
