@@ -1,7 +1,8 @@
 """The ``live`` benchmark: real robot processes over ZeroMQ, a batch of 2N tasks.
 
 ``python3 -m experiments.bench live [--robots 5,20,50,100] [--limit S]
-[--batch-at S] [--task-duration S] [--start-per-robot S] [--seed N] [--keep]``
+[--batch-at S] [--task-duration S] [--start-per-robot S] [--seed N] [--repeat K]
+[--keep]``
 
 Theory of operation
 -------------------
@@ -62,7 +63,12 @@ time-to-claim split into its parts (``claim_split``, p50 of each over the
 the announcement and the CBBA rounds), ``ack_p50_ms`` (won to proposed) and
 ``commit_p50_ms`` (proposed to committed).  Fourth table: each case's ratios to
 the baseline, the smallest N in ``--robots`` (5 in the default list), measured
-in the same run.  Numbers are measurements on this machine, never thresholds.
+in the same run.  ``--repeat K`` runs each size K times (same scenario and
+seed: only the timing varies), prints a row per run, a fifth table with the
+median, min and max of the time-to-claim p50, the batch-to-last-claim time and
+the split's parts over the K runs, and takes the ratios between the sizes'
+medians: on two shared cores one run's p50 moves by a third from run to run.
+Numbers are measurements on this machine, never thresholds.
 
 What time-to-claim is made of: the task's announcement, CBBA rounds until
 the robot wins it, the acknowledgement (every rival's next table names it --
@@ -113,14 +119,16 @@ shared cores, ~1 s at 100 (more processes polling for their peers, WAL creation)
 SAMPLE_S = 0.5
 CLOCK_TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
 CLAIM_COLUMNS = (
-    "robots tasks exited epoch_s startup_s leader_s committed all_committed all_claims_s"
+    "robots run tasks exited epoch_s startup_s leader_s committed all_committed all_claims_s"
     " p50_ms p95_ms violations"
 ).split()
 RESOURCE_COLUMNS = (
-    "robots msgs_per_s idle_cpu_pct cpu_s_mean cpu_s_max cpu_s_reaped cpu_util burst_cpu_util"
+    "robots run msgs_per_s idle_cpu_pct cpu_s_mean cpu_s_max cpu_s_reaped cpu_util burst_cpu_util"
     " burst_window_s rss_mb_mean rss_mb_max"
 ).split()
-SPLIT_COLUMNS = "robots claims win_p50_ms ack_p50_ms commit_p50_ms".split()
+SPLIT_COLUMNS = "robots run claims win_p50_ms ack_p50_ms commit_p50_ms".split()
+SPREAD_COLUMNS = ("p50_ms", "all_claims_s", "win_p50_ms", "ack_p50_ms", "commit_p50_ms")
+"""Reported over ``--repeat`` runs of one fleet size as median, min and max."""
 RATIO_COLUMNS = (
     "all_claims_s",
     "p50_ms",
@@ -143,6 +151,8 @@ class LiveSetup:
     start_per_robot: float = STARTUP_S_PER_ROBOT
     topology: str = "full"
     """The CBBA gossip graph (Raft messages go direct whatever it is)."""
+    repeat: int = 1
+    """Runs of each fleet size: the same scenario and seed, so only the timing varies."""
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> LiveSetup:
@@ -153,7 +163,7 @@ class LiveSetup:
         return (
             f"{TASKS_PER_ROBOT}N tasks at t={self.batch_at:g} s, duration {self.task_duration:g}"
             f" s, {self.topology} topology, seed {self.seed}, limit {self.limit:g} s after the"
-            f" batch, {os.cpu_count()} cores,"
+            f" batch, {self.repeat} run(s) each, {os.cpu_count()} cores,"
             f" run directories (WALs) in {tempfile.gettempdir()}"
         )
 
@@ -165,6 +175,12 @@ def parse_robots(text: str) -> list[int]:
     if not all(item.isdigit() and int(item) >= 1 for item in items):
         raise UsageError(f"--robots: expected N[,N...] with every N >= 1, got {text!r}")
     return [int(item) for item in items]
+
+
+def parse_count(text: str) -> int:
+    if not (text.strip().isdigit() and int(text) >= 1):
+        raise UsageError(f"expected a positive whole number, got {text!r}")
+    return int(text)
 
 
 def parse_seconds(text: str) -> float:
@@ -199,6 +215,7 @@ def add_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=1, help="position jitter of the fleet")
     parser.add_argument("--start-per-robot", type=seconds, default=STARTUP_S_PER_ROBOT)
     parser.add_argument("--keep", action="store_true", help="keep each case's run directory")
+    parser.add_argument("--repeat", type=_argtype(parse_count), default=1, help="runs per N")
     parser.add_argument(
         "--topology", default="full", choices=("full", "ring", "line", "grid"), help="CBBA gossip"
     )
@@ -512,8 +529,45 @@ def _only(row: dict[str, Any], columns: Sequence[str]) -> dict[str, Any]:
 
 # -- the report ------------------------------------------------------------------------
 def measure(setup: LiveSetup) -> list[dict[str, Any]]:
-    """One row per fleet size, smallest (the baseline) first."""
-    return [run_case(n, setup) for n in sorted(set(setup.robots))]
+    """One row per run, ``repeat`` per fleet size, smallest (the baseline) first."""
+    return [
+        {**run_case(n, setup), "run": k + 1}
+        for n in sorted(set(setup.robots))
+        for k in range(setup.repeat)
+    ]
+
+
+def spread(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per fleet size, the SPREAD_COLUMNS over its runs: median, min and max (nan where a
+    run has none: ``all_claims_s`` only where all claims committed).  One run is
+    noisy on shared cores -- at 20 robots its p50 moved by a third between runs."""
+    out = []
+    for n in sorted({row["robots"] for row in rows}):
+        runs = [row for row in rows if row["robots"] == n]
+        entry: dict[str, Any] = {"robots": n, "runs": len(runs)}
+        for key in SPREAD_COLUMNS:
+            values = [_measured(row, key) for row in runs]
+            for name, stat in (("median", np.median), ("min", np.min), ("max", np.max)):
+                entry[f"{key}_{name}"] = float(stat(values))
+        out.append(entry)
+    return out
+
+
+def medians(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per fleet size for ``ratios``: the median of each RATIO_COLUMN over its
+    runs (nan if any run lacks it), all committed only if every run did."""
+    out = []
+    for n in sorted({row["robots"] for row in rows}):
+        runs = [row for row in rows if row["robots"] == n]
+        entry = {k: float(np.median([_measured(r, k) for r in runs])) for k in RATIO_COLUMNS}
+        out.append(entry | {"robots": n, "all_committed": all(r["all_committed"] for r in runs)})
+    return out
+
+
+def _measured(row: dict[str, Any], key: str) -> float:
+    if key.startswith("all_claims") and not row["all_committed"]:
+        return math.nan
+    return float(row[key])
 
 
 def report(setup: LiveSetup) -> list[dict[str, Any]]:
@@ -522,8 +576,17 @@ def report(setup: LiveSetup) -> list[dict[str, Any]]:
     print_rows([_only(row, CLAIM_COLUMNS) for row in rows], "claims of a batch of 2N tasks")
     print_rows([_only(row, RESOURCE_COLUMNS) for row in rows], "messages, CPU, memory per process")
     print_rows([_only(row, SPLIT_COLUMNS) for row in rows], "time-to-claim split, p50 of each part")
-    print_rows(ratios(rows), f"against the baseline, {rows[0]['robots']} robots, same run")
+    if setup.repeat > 1:
+        print_rows(spread(rows), f"over {setup.repeat} runs of each size: median, min, max")
+    base = rows[0]["robots"]
+    title = f"against the baseline, {base} robots, same run" + (
+        f"s (medians of {setup.repeat})" if setup.repeat > 1 else ""
+    )
+    print_rows(ratios(medians(rows)), title)
     for row in rows:
         if not row["all_committed"]:
-            print(f"{row['robots']} robots: only {row['committed']} claims committed in the limit")
+            print(
+                f"{row['robots']} robots, run {row['run']}: only {row['committed']} claims"
+                " committed in the limit"
+            )
     return rows

@@ -254,3 +254,44 @@ def test_the_burst_window_is_the_shortest_sampled_one_holding_it():
     assert sampler.enclosing(1.5, 2.5) == (3.5, 2.0)  # samples at 1.0 and 3.0
     assert sampler.enclosing(1.0, 2.0) == (0.5, 1.0)  # samples exactly at the ends
     assert all(math.isnan(v) for v in sampler.enclosing(1.5, 3.5))  # nothing after 3.5
+
+
+def test_live_repeats_are_summarised_by_median_min_max_and_ratios_use_medians(capsys):
+    from experiments import bench_live
+
+    def row(n: int, run: int, p50: float, last: float, committed: bool = True) -> dict:
+        parts = {f"{k}_p50_ms": p50 / 3 for k in ("win", "ack", "commit")}
+        rest = {k: 1.0 for k in bench_live.RATIO_COLUMNS} | parts
+        return rest | {
+            "robots": n,
+            "run": run,
+            "p50_ms": p50,
+            "all_claims_s": last,
+            "all_committed": committed,
+        }
+
+    rows = [
+        row(5, 1, 30.0, 0.1),
+        row(5, 2, 50.0, 0.3),
+        row(5, 3, 40.0, 0.2),
+        row(20, 1, 300.0, 0.5),
+        row(20, 2, 200.0, 9.0, committed=False),
+    ]
+    five, twenty = bench_live.spread(rows)
+    assert (five["runs"], five["p50_ms_median"], five["p50_ms_min"], five["p50_ms_max"]) == (
+        3,
+        40.0,
+        30.0,
+        50.0,
+    )
+    assert five["all_claims_s_median"] == pytest.approx(0.2)
+    assert twenty["p50_ms_median"] == 250.0
+    assert math.isnan(twenty["all_claims_s_median"])  # a run that did not commit them all
+    ratio = bench_live.ratios(bench_live.medians(rows))
+    assert ratio[1]["p50_ms_vs_base"] == pytest.approx(250.0 / 40.0)
+    assert math.isnan(ratio[1]["all_claims_s_vs_base"])
+    assert bench_live.parse_count("3") == 3
+    for bad in ("0", "-1", "two", ""):
+        with pytest.raises(SystemExit):
+            main(["live", "--repeat", bad])
+        assert "positive whole number" in capsys.readouterr().err
