@@ -59,8 +59,10 @@ def ceiling_bids(fleet: Fleet, task: int) -> FloatArray:
     reach), whatever it already holds: its bid with an empty path, where the task
     starts earliest.  Under either rule a bid is at most the task's own score at its
     start (the retimed gain subtracts what the insertion delays, and bid warping only
-    lowers it), no start is earlier than the empty path's, and a score never rises
-    with a later start (``discount >= 0``).  Capability is not applied: mask with
+    lowers it), no start is earlier than the empty path's -- travel is a metric
+    (straight lines, or shortest paths on one roadmap), so no detour through other
+    tasks arrives sooner than going straight there -- and a score never rises with a
+    later start (``discount >= 0``).  Capability is not applied: mask with
     ``fleet.capability``, which changes with batteries."""
     start = np.maximum(
         fleet.earliest[task],
