@@ -577,11 +577,11 @@ class RobotNode:
         j = self.fleet.task_index[task_id]
         self.cbba.bidder.known[j] = False
         self.cbba.closed[j] = True
-        if finished_by == self.id or (j in self.cbba.bidder.bundle and holder != self.id):
-            self.cbba.own_news = True  # our bundle changes under us: news only we have
         if finished_by == self.id:
+            self.cbba.own_news = True  # our bundle changes under us: news only we have
             self.cbba.bidder.retire(j)
         elif j in self.cbba.bidder.bundle and holder != self.id:
+            self.cbba.own_news = True
             self.cbba.state.winners[j] = NONE if holder is None else self.fleet.robot_index[holder]
             self.cbba.state.winning_bids[j] = 0.0
             self.cbba.bidder.release_outbid()

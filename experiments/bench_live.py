@@ -507,8 +507,8 @@ def _percentile(values: Sequence[float], q: float) -> float:
 
 
 def ratios(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Each case against the first (the baseline): the RATIO_COLUMNS as ratios; nan where
-    either side has no number (``all_claims_s`` counts only when all claims committed)."""
+    """Each case (a ``medians`` row) against the first, the baseline: the RATIO_COLUMNS
+    as ratios; nan where either side has no number (``_measured``)."""
     base = rows[0]
     return [
         {"robots": row["robots"], "vs": base["robots"]}
@@ -518,8 +518,6 @@ def ratios(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def _ratio(row: dict[str, Any], base: dict[str, Any], key: str) -> float:
-    if key == "all_claims_s" and not (row["all_committed"] and base["all_committed"]):
-        return math.nan
     return float(row[key] / base[key]) if base[key] else math.nan
 
 
@@ -542,8 +540,7 @@ def spread(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     run has none: ``all_claims_s`` only where all claims committed).  One run is
     noisy on shared cores -- at 20 robots its p50 moved by a third between runs."""
     out = []
-    for n in sorted({row["robots"] for row in rows}):
-        runs = [row for row in rows if row["robots"] == n]
+    for n, runs in _by_size(rows):
         entry: dict[str, Any] = {"robots": n, "runs": len(runs)}
         for key in SPREAD_COLUMNS:
             values = [_measured(row, key) for row in runs]
@@ -555,17 +552,24 @@ def spread(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def medians(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """One row per fleet size for ``ratios``: the median of each RATIO_COLUMN over its
-    runs (nan if any run lacks it), all committed only if every run did."""
-    out = []
-    for n in sorted({row["robots"] for row in rows}):
-        runs = [row for row in rows if row["robots"] == n]
-        entry = {k: float(np.median([_measured(r, k) for r in runs])) for k in RATIO_COLUMNS}
-        out.append(entry | {"robots": n, "all_committed": all(r["all_committed"] for r in runs)})
-    return out
+    runs (nan if any run lacks it)."""
+    return [
+        {"robots": n}
+        | {k: float(np.median([_measured(r, k) for r in runs])) for k in RATIO_COLUMNS}
+        for n, runs in _by_size(rows)
+    ]
+
+
+def _by_size(rows: Sequence[dict[str, Any]]) -> list[tuple[int, list[dict[str, Any]]]]:
+    """The runs of each fleet size, smallest first."""
+    sizes = sorted({row["robots"] for row in rows})
+    return [(n, [row for row in rows if row["robots"] == n]) for n in sizes]
 
 
 def _measured(row: dict[str, Any], key: str) -> float:
-    if key.startswith("all_claims") and not row["all_committed"]:
+    """A run's number; ``all_claims_s`` counts only when all its claims committed (else
+    it is the time limit, not a measurement): nan then."""
+    if key == "all_claims_s" and not row["all_committed"]:
         return math.nan
     return float(row[key])
 
