@@ -41,14 +41,21 @@ sends ``Forward(command)`` to the one it knows, and retries every
    ``duration`` seconds of work it proposes ``Complete(token)``; once that is
    applied the task leaves its bundle alone (``Bidder.retire``), the claims
    after it stay.
-5. The leader proposes ``AddTask`` for arrived tasks and ``Expire(robot)``
+5. The leader proposes ``AddTask`` for every task of the scenario's catalogue
+   once elected, arrived or not (``_add_catalogue``), and ``Expire(robot)``
    when ``Ledger.expirable`` says so on its clock (lease x (1 + max_drift)
    + margin after it last saw that robot renew); the expired robot's claims
    return to the auction.  ``max_drift`` is a *relative* rate bound
-   (``consensus.ledger.relative_drift``).
+   (``consensus.ledger.relative_drift``).  A claim needs its task's ``AddTask``
+   applied; proposed at arrival, as before, that commit sat in front of every
+   claim of a batch (``bench live``, 20 robots, batch 10 s after the start:
+   time-to-claim p50 332-357 ms over four runs; 231-301 ms with the catalogue
+   already in the ledger).  The ledger still says which tasks exist -- nothing
+   is taken from shared configuration -- and CBBA still learns of a task only
+   at its arrival, so nobody bids on or claims it before.
 
 Tasks submitted to a running swarm (``submit``) travel as ``AddTask`` through
-the log like arrivals do; a committed one that is not yet in the catalogue
+the log too, when submitted; a committed one that is not yet in the catalogue
 fills the next reserved slot (``Fleet.install``) on every replica, in log
 order, and only then enters the auction.  ``travel`` gives its distances
 (straight lines when None; the live agent passes the floor's roadmap).
@@ -78,7 +85,7 @@ import numpy.typing as npt
 from consensus.async_cbba import AsyncBidder, AsyncConfig, Output, destination
 from consensus.cbba import NONE, beats
 from consensus.errors import PeerError, UsageError
-from consensus.fleet import BATTERY_FLOOR, Fleet, FloatArray, Task
+from consensus.fleet import BATTERY_FLOOR, SLOT_PREFIX, Fleet, FloatArray, Task
 from consensus.ledger import Applied, Ledger, LedgerBugs, relative_drift
 from consensus.ledger_commands import (
     COMMANDS,
@@ -224,6 +231,8 @@ class RobotNode:
         self.renewal_batch: dict[str, Renew] = {}
         """Leader only: the Renews received since the last batch, by robot."""
         self.renewals_flushed_at = -np.inf
+        self.catalogue_added = False
+        """Leader: the ledger holds every scenario task (``_add_catalogue``)."""
         self.last_renew = -np.inf
         self.stopped = False
         self.proposals: list[bytes] = []
@@ -243,15 +252,13 @@ class RobotNode:
 
     def on_tasks(self, tasks: Sequence[int], now: float) -> Output:
         """Tasks that arrived together (the task source's batch): one CBBA rebuild and
-        broadcast (``AsyncBidder.on_tasks``) and, on the leader, their ``AddTask``s
-        proposed now as one batch rather than at the next tick -- no robot may claim a
-        task before its ``AddTask`` is applied."""
+        broadcast (``AsyncBidder.on_tasks``).  Their ``AddTask``s were proposed when the
+        leader was elected (``_add_catalogue``), so a claim on them waits for one
+        commit, its own."""
         status = self.ledger.task_status
         fresh = [j for j in tasks if status(self.fleet.tasks[j].id) in (None, "open")]
         if fresh:
             self._relay(self.cbba.on_tasks(fresh, now))
-        if self.raft.role == "leader":
-            self._add_arrived(now)
         return self._flush(now)
 
     def submit(self, spec: TaskSpec, now: float) -> Output:
@@ -716,17 +723,26 @@ class RobotNode:
         expirable = self._expirable(now)
         if expirable or now - self.renewals_flushed_at >= self.config.renewal_batch_s:
             self._flush_renewals(now)
-        self._add_arrived(now)
+        self._add_catalogue(now)
         self._replace_voters(now)
         for robot in expirable:
             if f"expire:{robot}" not in self.pending:
                 self._submit(f"expire:{robot}", Expire(robot=robot, at=now), now)
 
-    def _add_arrived(self, now: float) -> None:
-        """Leader: an ``AddTask`` for every known task the ledger has not seen yet."""
-        for j in np.flatnonzero(self.cbba.bidder.known):
-            task = self.fleet.tasks[int(j)]
-            if self.ledger.task_status(task.id) is None and f"add:{task.id}" not in self.pending:
+    def _add_catalogue(self, now: float) -> None:
+        """Leader: an ``AddTask`` for every scenario task the ledger has not seen yet,
+        arrived or not (module doc item 5); reserved slots are not tasks.  Once the
+        ledger holds them all it stays so (tasks never leave it), and the scan stops."""
+        if self.catalogue_added:
+            return
+        missing = [
+            task
+            for task in self.fleet.tasks
+            if not task.id.startswith(SLOT_PREFIX) and self.ledger.task_status(task.id) is None
+        ]
+        self.catalogue_added = not missing
+        for task in missing:
+            if f"add:{task.id}" not in self.pending:
                 self._submit(f"add:{task.id}", AddTask(task=TaskSpec.from_task(task)), now)
 
     def _expirable(self, now: float) -> tuple[str, ...]:

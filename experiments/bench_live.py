@@ -76,9 +76,10 @@ the capable peers whose best bid could beat the winner's; none for an
 uncontested task; ``consensus.robot``, module doc item 2), and one ledger commit (forward to
 the leader, fsync, a voter quorum's fsync, the commit reaching the claimer).
 No robot claims a task before the leader's ``AddTask`` for it is applied; the
-leader proposes the batch's as one Raft batch on arrival, and the CBBA rounds
-overlap that commit.  A robot claims its whole path at once, so a robot's
-second task does not wait for its first to be done.  The split table comes
+leader proposes the whole catalogue's once elected, seconds before the batch,
+so the claim's own commit is the only one on its way.  A robot claims its
+whole path at once, so a robot's second task does not wait for its first to be
+done.  The split table comes
 from each agent's ``claim_proposed`` (with ``why`` and ``won_for``) and
 ``claim_committed`` events; ``--keep`` keeps the traces.
 """

@@ -397,12 +397,26 @@ class Agent:
             "battery": self.world.battery if self.world else self.fleet.robots[self.index].battery,
             "counts": dict(self.transport.counts),
             "applied": len(node.applied),
-            "tasks": dict(Counter(node.ledger.task_status(t) for t in node.ledger.tasks())),
+            "tasks": self.task_counts(),
             "claims": [[t, h[0]] for t in node.ledger.tasks() if (h := node.ledger.holder(t))],
         }
         tmp, final = self.status_paths
         tmp.write_text(json.dumps(status))
         os.replace(tmp, final)
+
+    def task_counts(self) -> dict[str, int]:
+        """The ledger's tasks by status, an open one only once it has arrived: the
+        leader commits the whole catalogue when elected (``consensus.robot``, module doc
+        item 5), and a task nobody may bid on yet is not open work."""
+        elapsed, ledger, fleet = time.time() - self.epoch, self.node.ledger, self.fleet
+        counts: Counter[str] = Counter()
+        for t in ledger.tasks():
+            status = ledger.task_status(t)
+            j = fleet.task_index.get(t)  # None: a submission no slot was left for
+            arrived = j is None or fleet.tasks[j].arrival <= elapsed
+            if status is not None and (status != "open" or arrived):
+                counts[status] += 1
+        return dict(counts)
 
     def close(self) -> None:
         if self.world is not None:

@@ -5,9 +5,9 @@ Theory of operation
 Every task has an ``arrival_s`` (seconds after the shared epoch); the driver
 (a robot agent, the central allocator) announces each once, when its time has
 come, and all that are due at one reading together -- the cores take them as
-one batch (``on_tasks``: one rebuild, one broadcast, one Raft batch of
-``AddTask``s), as the simulator does for the tasks of one instant.  Arrival
-times are read once, from the catalogue the driver started with: a reserved
+one batch (``on_tasks``: one rebuild, one broadcast; the leader committed
+their ``AddTask``s when it was elected), as the simulator does for the tasks
+of one instant.  Arrival times are read once, from the catalogue the driver started with: a reserved
 slot never arrives (its ``arrival_s`` is infinite), and a task submitted into
 one later reaches the cores through the ledger, not through here.
 """

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections import Counter
 from types import SimpleNamespace
 from typing import Any
@@ -9,6 +10,9 @@ from typing import Any
 import numpy as np
 
 from consensus.async_cbba import Output
+from consensus.fleet import Task
+from consensus.ledger import Ledger
+from consensus.ledger_commands import AddTask, TaskSpec
 from consensus.messages import BidTable
 from consensus.robot import EStop
 from netsim.topology import RepairRotation
@@ -98,3 +102,27 @@ def test_a_narrowed_change_goes_to_the_robots_it_names_and_the_rotation():
     transport.sent.clear()
     agent.perform_all([Output(broadcast=table, repair=True)])
     assert len(transport.sent) == 2, "a repair: the rotation's two"
+
+
+def job(tid: str, arrival: float) -> Task:
+    return Task(
+        id=tid, position=(0.0, 0.0), skill="pick", value=1.0, discount=0.0,
+        earliest=0.0, latest=float("inf"), duration=1.0, arrival=arrival,
+    )  # fmt: skip
+
+
+def test_status_counts_an_open_task_only_once_it_has_arrived():
+    """The leader commits the whole catalogue once elected, so the ledger holds tasks
+    that have not arrived yet: the dashboard's open work is the arrived ones (and a
+    submission the catalogue had no slot for, which arrived when it was submitted)."""
+    ledger = Ledger()
+    tasks = [job(t, a) for t, a in (("t0", 0.0), ("t1", 5.0), ("t2", 100.0))]
+    for index, task in enumerate([*tasks, job("late", 0.0)], 1):
+        ledger.apply(index, AddTask(task=TaskSpec.from_task(task)))
+    agent = object.__new__(Agent)
+    agent.node = SimpleNamespace(ledger=ledger)
+    agent.fleet = SimpleNamespace(tasks=tasks, task_index={t.id: j for j, t in enumerate(tasks)})
+    agent.epoch = time.time() - 10.0
+    assert agent.task_counts() == {"open": 3}, "t0, t1 and the slotless submission"
+    agent.epoch = time.time() - 200.0
+    assert agent.task_counts() == {"open": 4}

@@ -14,6 +14,7 @@ import math
 import numpy as np
 import pytest
 
+from consensus.async_cbba import Output
 from consensus.errors import UsageError
 from consensus.fleet import BATTERY_FLOOR, SLOT_PREFIX, Fleet, Robot, Task, with_slots
 from consensus.ledger_commands import AddTask, Expire, Renew, Renewals, TaskSpec
@@ -206,36 +207,43 @@ def test_a_leader_appends_a_retried_command_once_per_term_committed_or_not():
     assert leader.counts["add_task_accepted"] == 1 and leader.counts["add_task_rejected"] == 0
 
 
-def test_tasks_arriving_together_go_out_as_one_table_and_one_append_per_peer():
-    """``on_tasks``: one CBBA rebuild and broadcast bidding on the whole batch, and on the
-    leader the batch's AddTasks proposed at once (not at the next tick) in one append
-    per peer -- one at a time, the first went alone and the rest a round trip later."""
+def test_the_catalogue_commits_before_its_tasks_arrive_and_a_batch_is_one_table():
+    """The leader proposes every scenario task's AddTask once elected, as one batch in
+    one append per peer, long before any arrives: a claim on an arrived task then
+    waits for one commit, its own.  ``on_tasks`` is one CBBA rebuild and broadcast
+    bidding on the whole batch, and proposes nothing."""
 
     def fleet() -> Fleet:
         robots = (robot("r0", 0.0), robot("r1", 10.0), robot("r2", 20.0))
         return Fleet(robots, tuple(task(f"t{k}", 1.0 + k, skill="pick") for k in range(3)))
 
     swarm = Swarm(fleet, 3)
+    sent: list[tuple[str, object]] = []
+    perform = swarm.perform
+
+    def recording(node: RobotNode, out: Output) -> None:
+        sent.extend((to, m) for to, m in out.sends if node.raft.role == "leader")
+        perform(node, out)
+
+    swarm.perform = recording  # type: ignore[method-assign]
     swarm.run(3.0)
+    assert all(n.ledger.task_status(f"t{k}") == "open" for n in swarm.nodes for k in range(3))
+    assert not any(n.cbba.bidder.known.any() for n in swarm.nodes), "none has arrived"
     leader = next(n for n in swarm.nodes if n.raft.role == "leader")
+    carrying = [
+        (to, [wire.decode(e.command).task.id for e in m.entries])
+        for to, m in sent
+        if type(m).__name__ == "AppendEntries"
+        and any(type(wire.decode(e.command)).__name__ == "AddTask" for e in m.entries)
+    ]
+    first = {to: ids for to, ids in reversed(carrying)}  # each peer's first such append
+    assert sorted(first) == sorted(n.id for n in swarm.nodes if n is not leader)
+    assert all(ids == ["t0", "t1", "t2"] for ids in first.values()), first
     before = leader.raft.last_index
     out = leader.on_tasks([0, 1, 2], swarm.now)
-    assert leader.raft.last_index == before + 3
-    appends = [(to, m) for to, m in out.sends if type(m).__name__ == "AppendEntries"]
-    assert sorted(to for to, _ in appends) == sorted(n.id for n in swarm.nodes if n is not leader)
-    for _, m in appends:
-        added = [wire.decode(e.command) for e in m.entries]
-        assert [c.task.id for c in added] == ["t0", "t1", "t2"]
+    assert leader.raft.last_index == before, "arrival proposes nothing"
     assert out.broadcast is not None
     assert len(leader.cbba.bidder.bundle) == 2, "bids on the batch up to its bundle limit"
-    swarm.perform(leader, out)
-    for node in swarm.nodes:
-        if node is not leader:
-            follower_out = node.on_tasks([0, 1, 2], swarm.now)
-            assert not any(isinstance(m, Forward) for _, m in follower_out.sends)
-            swarm.perform(node, follower_out)
-    swarm.run(1.0)
-    assert all(n.ledger.task_status(f"t{k}") is not None for n in swarm.nodes for k in range(3))
 
 
 def test_a_new_bid_of_its_own_goes_out_at_once_whatever_the_holdoff():
