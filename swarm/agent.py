@@ -413,9 +413,8 @@ class Agent:
         for t in ledger.tasks():
             status = ledger.task_status(t)
             j = fleet.task_index.get(t)  # None: a submission no slot was left for
-            arrived = j is None or fleet.tasks[j].arrival <= elapsed
-            if status is not None and (status != "open" or arrived):
-                counts[status] += 1
+            if status != "open" or j is None or fleet.tasks[j].arrival <= elapsed:
+                counts[str(status)] += 1
         return dict(counts)
 
     def close(self) -> None:

@@ -244,6 +244,14 @@ def test_the_catalogue_commits_before_its_tasks_arrive_and_a_batch_is_one_table(
     assert leader.raft.last_index == before, "arrival proposes nothing"
     assert out.broadcast is not None
     assert len(leader.cbba.bidder.bundle) == 2, "bids on the batch up to its bundle limit"
+    swarm.perform(leader, out)
+    for node in swarm.nodes:
+        if node is not leader:
+            follower_out = node.on_tasks([0, 1, 2], swarm.now)
+            assert not any(isinstance(m, Forward) for _, m in follower_out.sends)
+            swarm.perform(node, follower_out)
+    swarm.run(1.0)
+    assert all(n.ledger.task_status(f"t{k}") is not None for n in swarm.nodes for k in range(3))
 
 
 def test_a_new_bid_of_its_own_goes_out_at_once_whatever_the_holdoff():
