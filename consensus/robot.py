@@ -219,6 +219,7 @@ class RobotNode:
         self.max_drift = relative_drift(config.clock_drift)
         self.renew_seen: dict[str, float] = {}
         self.won_since: dict[int, float] = {}
+        self.rival_memo = _RivalMemo()
         self.peer_tables: dict[int, tuple[tuple[int, ...], float, float]] = {}
         """Per peer: winners of its newest table, its own stamp, and our local receipt time."""
         self.work: Work | None = None
@@ -629,6 +630,7 @@ class RobotNode:
             return
         pending = sum(p.startswith("claim:") for p in self.pending)
         room = spec.capacity - len(self.ledger.claims_of(self.id)) - pending
+        recent: list[tuple[int, tuple[int, ...], float]] | None = None
         for j in self.cbba.bidder.path:
             if room <= 0:
                 return
@@ -637,13 +639,11 @@ class RobotNode:
                 continue
             held = now - self.won_since[j]
             rivals = self._rivals(j)
-            why = (
-                "uncontested"
-                if not rivals.any()
-                else "acknowledged"
-                if self._acknowledged(j, rivals, now)
-                else "held"
-            )
+            if not rivals.any():
+                why = "uncontested"
+            else:
+                recent = self._recent_tables(now) if recent is None else recent
+                why = "acknowledged" if self._acknowledged(j, rivals, recent) else "held"
             if why != "held" or held >= self.config.claim_stable_s:
                 bid = float(self.cbba.state.winning_bids[j])
                 claim = Claim(task=task, robot=self.id, bid=bid, at=now)
@@ -655,26 +655,44 @@ class RobotNode:
         """The robots that could ever take ``j`` from us: able to do it, not suspected,
         and with a highest possible bid on it (``scoring.ceiling_bids``: its bid with
         an empty path) that beats ours.  A robot whose best bid cannot beat ours never
-        will, whatever it learns or loses."""
-        n = self.fleet.n_robots
-        ours = np.full(n, self.cbba.state.winning_bids[j])
-        ceiling = ceiling_bids(self.fleet, j)
-        can = self.fleet.capability[:, j] & ~self.cbba.suspected
-        can[self.index] = False
-        return can & beats(ceiling, np.arange(n), ours, np.full(n, self.index))
+        will, whatever it learns or loses.
 
-    def _acknowledged(self, j: int, rivals: npt.NDArray[np.bool_], now: float) -> bool:
+        Remembered per task (``_RivalMemo``) while its inputs hold: our bid, the
+        suspects and the fleet -- claim duties ask after every table."""
+        bid, suspected = self.cbba.state.winning_bids[j], self.cbba.suspected
+        known = self.rival_memo.get(self.fleet, j, bid, suspected)
+        if known is not None:
+            return known
+        n = self.fleet.n_robots
+        ceiling = ceiling_bids(self.fleet, j)
+        can = self.fleet.capability[:, j] & ~suspected
+        can[self.index] = False
+        ours, me = np.full(n, bid), np.full(n, self.index)
+        rivals = can & beats(ceiling, np.arange(n), ours, me)
+        return self.rival_memo.put(j, bid, suspected, rivals)
+
+    def _recent_tables(self, now: float) -> list[tuple[int, tuple[int, ...], float]]:
+        """(peer, winners, receipt time) of the tables heard within the failure timeout."""
+        horizon = now - self.cbba.config.failure_timeout_s
+        return [(k, w, at) for k, (w, _, at) in self.peer_tables.items() if at >= horizon]
+
+    def _acknowledged(
+        self,
+        j: int,
+        rivals: npt.NDArray[np.bool_],
+        recent: list[tuple[int, tuple[int, ...], float]],
+    ) -> bool:
         """Since this robot won ``j``: its own table holds news of every rival
         (``_rivals``; ``s_i[m]`` stamped after the win, so each rival's later bids
         were weighed and none beat it -- reached through any number of hops), and
-        every recently heard rival named it the winner in a table received after the
-        win (they have seen the bid).  Nobody heard at all: not acknowledged."""
-        since, horizon = self.won_since[j], now - self.cbba.config.failure_timeout_s
+        every recently heard rival (``recent``) named it the winner in a table
+        received after the win (they have seen the bid).  Nobody heard at all: not
+        acknowledged."""
+        since = self.won_since[j]
         if np.any(rivals & (self.cbba.state.timestamps < since)):
             return False
-        recent = {k: v for k, v in self.peer_tables.items() if v[2] >= horizon}
         return bool(recent) and all(
-            w[j] == self.index and at >= since for k, (w, _, at) in recent.items() if rivals[k]
+            w[j] == self.index and at >= since for k, w, at in recent if rivals[k]
         )
 
     def _lease_duties(self, now: float) -> None:
@@ -805,6 +823,36 @@ class _Collector:
     sends: list[tuple[str, Any]] = field(default_factory=list)
     persist: list[Ready] = field(default_factory=list)
     events: list[dict[str, Any]] = field(default_factory=list)
+
+
+class _RivalMemo:
+    """``RobotNode._rivals`` per task, kept while its inputs are those it was computed
+    from: our winning bid on the task, the suspects (bit for bit) and the fleet, by
+    identity of its ``tasks`` and ``robots`` tuples (``Fleet.install`` and
+    ``Fleet.set_battery`` replace them whenever they rewrite an array, as
+    ``consensus.async_cbba`` relies on too).  The arrays handed out are read-only."""
+
+    def __init__(self) -> None:
+        self.fleet: tuple[object, object] = (None, None)
+        self.rivals: dict[int, tuple[float, bytes, npt.NDArray[np.bool_]]] = {}
+
+    def get(
+        self, fleet: Fleet, j: int, bid: float, suspected: npt.NDArray[np.bool_]
+    ) -> npt.NDArray[np.bool_] | None:
+        if self.fleet[0] is not fleet.tasks or self.fleet[1] is not fleet.robots:
+            self.fleet, self.rivals = (fleet.tasks, fleet.robots), {}
+            return None
+        hit = self.rivals.get(j)
+        if hit is None or hit[0] != bid or hit[1] != suspected.tobytes():
+            return None
+        return hit[2]
+
+    def put(
+        self, j: int, bid: float, suspected: npt.NDArray[np.bool_], rivals: npt.NDArray[np.bool_]
+    ) -> npt.NDArray[np.bool_]:
+        rivals.flags.writeable = False
+        self.rivals[j] = (bid, suspected.tobytes(), rivals)
+        return rivals
 
 
 def _empty(ready: Ready) -> bool:

@@ -390,3 +390,39 @@ def test_a_claim_waits_for_news_of_every_rival_that_could_outbid_it(
     assert proposed["why"] == expected
     if expected == "held":
         assert proposed["won_for"] >= r0.config.claim_stable_s
+
+
+def test_remembered_rivals_follow_the_bid_the_suspects_and_the_fleet():
+    """``RobotNode._rivals`` is remembered per task; each of its inputs moving gives the
+    answer a fresh computation would.  r1 sits on the task (its best bid is about the
+    task's value, 50); r0's own bid decides whether r1 could outbid it."""
+    fleet = Fleet((robot("r0", 0.0), robot("r1", 10.0)), (task("t0", 10.0),))
+    node = RobotNode(
+        fleet,
+        0,
+        2,
+        0.0,
+        voters=("r0", "r1"),
+        learners=(),
+        rng=np.random.default_rng(0),
+        encode=wire.encode,
+        decode=wire.decode,
+    )
+    bids, suspected = node.cbba.state.winning_bids, node.cbba.suspected
+
+    def rivals() -> list[bool]:
+        return node._rivals(0).tolist()
+
+    bids[0] = 1000.0
+    assert rivals() == [False, False]
+    bids[0] = 1.0
+    assert rivals() == [False, True]
+    assert not node._rivals(0).flags.writeable  # handed out, so nobody may edit it
+    suspected[1] = True
+    assert rivals() == [False, False]
+    suspected[1] = False
+    assert rivals() == [False, True]
+    fleet.set_battery(1, BATTERY_FLOOR - 1)  # r1 can no longer do the task
+    assert rivals() == [False, False]
+    fleet.set_battery(1, 90.0)
+    assert rivals() == [False, True]
