@@ -422,29 +422,12 @@ class AsyncBidder:
         )
 
     def _inputs(self) -> tuple[Any, ...]:
-        """Everything release_outbid + build_bundle read (fleet by identity)."""
+        """Everything release_outbid + build_bundle read (the fleet by its version)."""
         bidder = self.bidder
-        fleet = bidder.fleet
         return (
             *self._fingerprint(),
             bidder.known.tobytes(),
             tuple(bidder.path),
             tuple(bidder.bundle_bids),
-            _Same(fleet.tasks),
-            _Same(fleet.robots),
+            bidder.fleet.version,
         )
-
-
-class _Same:
-    """Compares by identity: a fleet's arrays change only with its tuples."""
-
-    __slots__ = ("obj",)
-
-    def __init__(self, obj: object) -> None:
-        self.obj = obj
-
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, _Same) and other.obj is self.obj
-
-    def __hash__(self) -> int:
-        return id(self.obj)

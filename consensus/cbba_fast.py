@@ -30,13 +30,14 @@ algorithm (``Bidder.receive`` then ``release_outbid`` and ``build_bundle``):
 * The table a robot broadcasts is validated on its arrays
   (``BidTable.of_arrays``), not item by item: the same rules, at numpy speed.
 
-"The fleet" is compared by identity of its ``tasks`` and ``robots`` tuples:
-``Fleet.install`` and ``Fleet.set_battery`` replace them whenever they
-rewrite an array.  A table with an int bid (legal on the wire) that its float
-does not equal is compared as sent, as ``Bidder.receive`` would see it.  ``tests/test_sim.py``
-steps this core and a plain one (no fast paths) side by side, and runs whole
-simulations both ways, with and without the ledger: same state after every
-step, same trace.
+"The fleet" is compared by its version (``Fleet.version``: the identity of
+its ``tasks`` and ``robots`` tuples, which ``Fleet.install`` and
+``Fleet.set_battery`` replace whenever they rewrite an array).  A table with
+an int bid (legal on the wire) that its float does not equal is compared as
+sent, as ``Bidder.receive`` would see it.  ``tests/test_sim.py`` steps this
+core and a plain one (no fast paths) side by side, and runs whole simulations
+both ways, with and without the ledger: same state after every step, same
+trace.
 """
 
 from __future__ import annotations
@@ -327,14 +328,14 @@ def _differing(table: TableArrays, state: BidState) -> IntArray:
 class MemoBidder(Bidder):
     """``Bidder`` whose bids for a path are computed once: they are a function of the
     path (its start times follow from it), the last bundle bid (bid warping) and the
-    fleet, whose arrays change only together with its ``tasks``/``robots`` tuples."""
+    fleet (by its version, ``Fleet.version``)."""
 
     _MEMO_KEPT = 64
 
     def __init__(self, fleet: Fleet, robot: int, bundle_limit: int, gain: str) -> None:
         super().__init__(fleet, robot, bundle_limit, gain)
         self._memo: dict[tuple[Any, ...], Bids] = {}
-        self._memo_fleet: tuple[object, object] = (fleet.tasks, fleet.robots)
+        self._memo_version = fleet.version
 
     def message(self, now: float) -> BidTable:
         """``Bidder.message``, validated on the arrays (``BidTable.of_arrays``)."""
@@ -342,18 +343,15 @@ class MemoBidder(Bidder):
         state.timestamps[self.robot] = now
         return BidTable.of_arrays(self.robot, state.winning_bids, state.winners, state.timestamps)
 
-    def fleet_version(self) -> tuple[object, object]:
-        return (self.fleet.tasks, self.fleet.robots)
-
     def bids(self) -> Bids:
         """The bids ``build_bundle`` would place next (memoised)."""
         return self._bids()
 
     def _bids(self) -> Bids:
-        version = self.fleet_version()
-        if version[0] is not self._memo_fleet[0] or version[1] is not self._memo_fleet[1]:
+        version = self.fleet.version
+        if version != self._memo_version:
             self._memo.clear()
-            self._memo_fleet = version
+            self._memo_version = version
         last = self.bundle_bids[-1] if self.gain == "retimed" and self.bundle_bids else None
         key = (tuple(self.path), last)
         bids = self._memo.get(key)

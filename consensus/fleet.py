@@ -32,6 +32,12 @@ and column of every array are written before any bidder is told the task is
 known, so no bid ever reads a half-written slot.  Robots fill slots in the
 order the ledger commits the submissions, so slot ``j`` is the same task on
 every replica.
+
+Versions: ``install`` and ``set_battery`` are the only writers of the arrays
+after construction, and each replaces the ``tasks`` or ``robots`` tuple.  So
+``Fleet.version`` -- the two tuples, compared by identity -- changes whenever
+an array may have, and every memo of something computed from the arrays (the
+bidder's bids, the claim rivals, the settled CBBA inputs) is keyed by it.
 """
 
 from __future__ import annotations
@@ -166,6 +172,11 @@ class Fleet:
     task_index: dict[str, int] = field(init=False, repr=False)
 
     @property
+    def version(self) -> FleetVersion:
+        """Equal to an earlier version only if no array was rewritten since (module doc)."""
+        return FleetVersion(self.tasks, self.robots)
+
+    @property
     def n_robots(self) -> int:
         return len(self.robots)
 
@@ -223,6 +234,26 @@ class Fleet:
     @property
     def n_tasks(self) -> int:
         return len(self.tasks)
+
+
+class FleetVersion:
+    """A fleet's ``tasks`` and ``robots`` tuples, compared by identity.  Holding them
+    keeps them alive, so their ids cannot be reused while a memo keeps the version."""
+
+    __slots__ = ("tasks", "robots")
+
+    def __init__(self, tasks: tuple[Task, ...], robots: tuple[Robot, ...]) -> None:
+        self.tasks, self.robots = tasks, robots
+
+    def __eq__(self, other: object) -> bool:
+        return (
+            isinstance(other, FleetVersion)
+            and other.tasks is self.tasks
+            and other.robots is self.robots
+        )
+
+    def __hash__(self) -> int:
+        return hash((id(self.tasks), id(self.robots)))
 
 
 def reserved_slot(k: int, position: tuple[float, float]) -> Task:

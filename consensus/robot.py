@@ -85,7 +85,7 @@ import numpy.typing as npt
 from consensus.async_cbba import AsyncBidder, AsyncConfig, Output, destination
 from consensus.cbba import NONE, beats
 from consensus.errors import PeerError, UsageError
-from consensus.fleet import BATTERY_FLOOR, SLOT_PREFIX, Fleet, FloatArray, Task
+from consensus.fleet import BATTERY_FLOOR, SLOT_PREFIX, Fleet, FleetVersion, FloatArray, Task
 from consensus.ledger import Applied, Ledger, LedgerBugs, relative_drift
 from consensus.ledger_commands import (
     COMMANDS,
@@ -827,20 +827,19 @@ class _Collector:
 
 class _RivalMemo:
     """``RobotNode._rivals`` per task, kept while its inputs are those it was computed
-    from: our winning bid on the task, the suspects (bit for bit) and the fleet, by
-    identity of its ``tasks`` and ``robots`` tuples (``Fleet.install`` and
-    ``Fleet.set_battery`` replace them whenever they rewrite an array, as
-    ``consensus.async_cbba`` relies on too).  The arrays handed out are read-only."""
+    from: our winning bid on the task, the suspects (bit for bit) and the fleet's
+    version (``Fleet.version``).  The arrays handed out are read-only."""
 
     def __init__(self) -> None:
-        self.fleet: tuple[object, object] = (None, None)
+        self.version: FleetVersion | None = None
         self.rivals: dict[int, tuple[float, bytes, npt.NDArray[np.bool_]]] = {}
 
     def get(
         self, fleet: Fleet, j: int, bid: float, suspected: npt.NDArray[np.bool_]
     ) -> npt.NDArray[np.bool_] | None:
-        if self.fleet[0] is not fleet.tasks or self.fleet[1] is not fleet.robots:
-            self.fleet, self.rivals = (fleet.tasks, fleet.robots), {}
+        version = fleet.version
+        if version != self.version:
+            self.version, self.rivals = version, {}
             return None
         hit = self.rivals.get(j)
         if hit is None or hit[0] != bid or hit[1] != suspected.tobytes():

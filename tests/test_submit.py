@@ -426,3 +426,16 @@ def test_remembered_rivals_follow_the_bid_the_suspects_and_the_fleet():
     assert rivals() == [False, False]
     fleet.set_battery(1, 90.0)
     assert rivals() == [False, True]
+
+
+def test_a_fleet_version_changes_exactly_when_an_array_may_have():
+    """``Fleet.version``, which every memo of the fleet's arrays is keyed by, stays
+    equal between reads and moves with each write (``set_battery``, ``install``)."""
+    fleet = with_slots(Fleet((robot("r0", 0.0),), (task("t0", 1.0),)), 1)
+    first = fleet.version
+    assert fleet.version == first and hash(fleet.version) == hash(first)
+    fleet.set_battery(0, 90.0)
+    after_battery = fleet.version
+    assert after_battery != first
+    fleet.install(task("t1", 2.0))
+    assert fleet.version != after_battery and fleet.version == fleet.version
