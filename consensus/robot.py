@@ -117,6 +117,8 @@ Encode = Callable[[Any], bytes]
 Decode = Callable[[bytes], Any]
 Travel = Callable[[Task], tuple[FloatArray, FloatArray]]
 """A new task's distances: from every robot, and to every catalogue entry."""
+Heard = list[tuple[int, tuple[int, ...], float]]
+"""Recently heard peer tables: (peer, the winners it named, our receipt time)."""
 
 IN_FLIGHT_PRUNE = 1024
 """``in_flight`` grows to this, then keeps the uncommitted entries and the last half
@@ -630,7 +632,7 @@ class RobotNode:
             return
         pending = sum(p.startswith("claim:") for p in self.pending)
         room = spec.capacity - len(self.ledger.claims_of(self.id)) - pending
-        recent: list[tuple[int, tuple[int, ...], float]] | None = None
+        recent: Heard | None = None
         for j in self.cbba.bidder.path:
             if room <= 0:
                 return
@@ -671,7 +673,7 @@ class RobotNode:
         rivals = can & beats(ceiling, np.arange(n), ours, me)
         return self.rival_memo.put(j, bid, suspected, rivals)
 
-    def _recent_tables(self, now: float) -> list[tuple[int, tuple[int, ...], float]]:
+    def _recent_tables(self, now: float) -> Heard:
         """(peer, winners, receipt time) of the tables heard within the failure timeout."""
         horizon = now - self.cbba.config.failure_timeout_s
         return [(k, w, at) for k, (w, _, at) in self.peer_tables.items() if at >= horizon]
@@ -680,7 +682,7 @@ class RobotNode:
         self,
         j: int,
         rivals: npt.NDArray[np.bool_],
-        recent: list[tuple[int, tuple[int, ...], float]],
+        recent: Heard,
     ) -> bool:
         """Since this robot won ``j``: its own table holds news of every rival
         (``_rivals``; ``s_i[m]`` stamped after the win, so each rival's later bids
