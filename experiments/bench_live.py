@@ -2,7 +2,7 @@
 
 ``python3 -m experiments.bench live [--robots 5,20,50,100] [--limit S]
 [--batch-at S] [--task-duration S] [--start-per-robot S] [--seed N] [--repeat K]
-[--keep]``
+[--keep] [--floor]``
 
 Theory of operation
 -------------------
@@ -68,6 +68,10 @@ seed: only the timing varies), prints a row per run, a fifth table with the
 median, min and max of the time-to-claim p50, the batch-to-last-claim time and
 the split's parts over the K runs, and takes the ratios between the sizes'
 medians: on two shared cores one run's p50 moves by a third from run to run.
+``--floor`` adds a last table: each size's batch in the deterministic simulator,
+where computing costs nothing (``experiments.live_floor``) -- the protocol's
+own time-to-claim and split -- beside the live p50 (median over the runs) and
+the difference, the machine's share.
 Numbers are measurements on this machine, never thresholds.
 
 What time-to-claim is made of: the task's announcement, CBBA rounds until
@@ -154,6 +158,8 @@ class LiveSetup:
     """The CBBA gossip graph (Raft messages go direct whatever it is)."""
     repeat: int = 1
     """Runs of each fleet size: the same scenario and seed, so only the timing varies."""
+    floor: bool = False
+    """Also simulate each size's batch: the protocol's floor (``experiments.live_floor``)."""
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> LiveSetup:
@@ -217,6 +223,9 @@ def add_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--start-per-robot", type=seconds, default=STARTUP_S_PER_ROBOT)
     parser.add_argument("--keep", action="store_true", help="keep each case's run directory")
     parser.add_argument("--repeat", type=_argtype(parse_count), default=1, help="runs per N")
+    parser.add_argument(
+        "--floor", action="store_true", help="also the same batch in the simulator (no CPU cost)"
+    )
     parser.add_argument(
         "--topology", default="full", choices=("full", "ring", "line", "grid"), help="CBBA gossip"
     )
@@ -575,6 +584,20 @@ def _measured(row: dict[str, Any], key: str) -> float:
     return float(row[key])
 
 
+def print_floor(setup: LiveSetup, live: Sequence[dict[str, Any]]) -> None:
+    """The protocol's floor per size, beside the live p50 (the median of its runs)."""
+    from experiments import live_floor  # imported here: live_floor imports this module
+
+    rows = [
+        live_floor.against_live(live_floor.protocol_floor(row["robots"], setup), row["p50_ms"])
+        for row in live
+    ]
+    print_rows(
+        [_only(row, live_floor.FLOOR_COLUMNS) for row in rows],
+        "the protocol's floor: the same batch in the simulator (no CPU cost, loopback links)",
+    )
+
+
 def report(setup: LiveSetup) -> list[dict[str, Any]]:
     rows = measure(setup)
     print(f"live swarm, one process per robot on loopback: {setup.describe()}")
@@ -588,6 +611,8 @@ def report(setup: LiveSetup) -> list[dict[str, Any]]:
         f"s (medians of {setup.repeat})" if setup.repeat > 1 else ""
     )
     print_rows(ratios(medians(rows)), title)
+    if setup.floor:
+        print_floor(setup, medians(rows))
     for row in rows:
         if not row["all_committed"]:
             print(

@@ -295,3 +295,52 @@ def test_live_repeats_are_summarised_by_median_min_max_and_ratios_use_medians(ca
         with pytest.raises(SystemExit):
             main(["live", "--repeat", bad])
         assert "positive whole number" in capsys.readouterr().err
+
+
+def test_the_protocol_floor_simulates_the_live_batch_and_counts_as_the_live_bench():
+    """The floor runs the 5-robot batch of ``bench live`` through the simulator: every
+    claim commits, the percentiles and the split come from its trace by the live
+    bench's own functions, it is deterministic, and the difference to a live p50 is
+    the live number minus the floor's."""
+    from experiments import bench_live, live_floor
+
+    setup = bench_live.LiveSetup(seed=1)
+    floor = live_floor.protocol_floor(5, setup)
+    assert floor["committed"] == "10/10"
+    assert 0.0 <= floor["p50_ms"] <= floor["p95_ms"] < live_floor.FLOOR_HORIZON_S * 1e3
+    for part in ("win", "ack", "commit"):
+        assert 0.0 <= floor[f"{part}_p50_ms"] <= floor["p95_ms"], part
+    assert live_floor.protocol_floor(5, setup) == floor
+    row = live_floor.against_live(floor, floor["p50_ms"] + 100.0)
+    assert row["live_minus_floor_ms"] == pytest.approx(100.0)
+    assert list(bench_live._only(row, live_floor.FLOOR_COLUMNS)) == live_floor.FLOOR_COLUMNS
+
+
+def test_live_floor_flag_prints_the_floor_beside_the_live_median(capsys, monkeypatch):
+    """``--floor``: one floor row per size, against the median live p50 of its runs."""
+    from experiments import bench_live, live_floor
+
+    def fake_case(n_robots: int, setup: bench_live.LiveSetup) -> dict:
+        row = {k: 1.0 for k in (*bench_live.CLAIM_COLUMNS, *bench_live.RESOURCE_COLUMNS)}
+        parts = {f"{k}_p50_ms": 1.0 for k in ("win", "ack", "commit")}
+        p50 = 250.0 + 20.0 * fake_case.runs  # type: ignore[attr-defined]
+        fake_case.runs += 1  # type: ignore[attr-defined]
+        return row | parts | {"robots": n_robots, "claims": 1, "p50_ms": p50}
+
+    fake_case.runs = 0  # type: ignore[attr-defined]
+    floors = []
+
+    def fake_floor(n_robots: int, setup: bench_live.LiveSetup) -> dict:
+        floors.append(n_robots)
+        parts = {f"{k}_p50_ms": 0.0 for k in ("win", "ack", "commit")}
+        return {"robots": n_robots, "committed": "10/10", "p50_ms": 40.0, "p95_ms": 99.0} | parts
+
+    monkeypatch.setattr(bench_live, "run_case", fake_case)
+    monkeypatch.setattr(live_floor, "protocol_floor", fake_floor)
+    assert main(["live", "--robots", "5", "--repeat", "3", "--floor"]) in (0, None)
+    out = capsys.readouterr().out
+    floor_table = out[out.index("the protocol's floor") :]
+    assert floors == [5]  # once per size, not per run
+    assert "270.000" in floor_table and "230.000" in floor_table  # median 270, minus 40
+    assert main(["live", "--robots", "5"]) in (0, None)
+    assert "the protocol's floor" not in capsys.readouterr().out and floors == [5]

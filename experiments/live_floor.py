@@ -1,0 +1,76 @@
+"""The protocol's floor under ``bench live``: the same batch in the simulator.
+
+Theory of operation
+-------------------
+A live run's time-to-claim is the protocol's own waiting (CBBA rounds, the
+acknowledgement's holdoff, the ledger's round trips) plus what the machine
+adds: N Python processes sharing two cores, each hop waiting for its
+recipient to get a core, every decode and merge paid in wall time.  The
+deterministic simulator (``netsim.sim``) runs the very same cores on the
+very same scenario -- the ``batch_scenario`` text the agents parse, the
+agents' CBBA configuration (``REPAIR_FANOUT``, narrowed relays on a full
+mesh, the holdoff and failure detector sized for the graph) and the ledger
+-- in virtual time, where computing costs nothing and the scenario's links
+(loopback: no delay, no loss) deliver at once.  What it measures is the
+floor a faster machine approaches; live minus floor is the machine's share.
+
+``protocol_floor`` simulates ``FLOOR_HORIZON_S`` virtual seconds past the
+batch and reads its trace with the live benchmark's own functions
+(``first_claims``, ``claim_split``), so both sides count alike.  The run is
+deterministic: seed, scenario and code fix every number.  It costs real
+CPU -- about 1 s at 20 robots, 8 s at 50 and 75 s at 100 -- so ``bench live``
+runs it only with ``--floor``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from consensus.async_cbba import AsyncConfig
+from consensus.robot import NodeConfig
+from experiments.bench_live import LiveSetup, batch_scenario, claim_split, first_claims
+from netsim.sim import SimConfig
+from netsim.topology import is_full_mesh
+from swarm.agent import REPAIR_FANOUT
+from swarm.simulate import simulator
+
+FLOOR_HORIZON_S = 5.0
+"""Virtual seconds simulated after the batch (the 50-robot batch's p95 is ~1.1 s)."""
+FLOOR_COLUMNS = (
+    "robots committed p50_ms p95_ms win_p50_ms ack_p50_ms commit_p50_ms live_p50_ms"
+    " live_minus_floor_ms"
+).split()
+
+
+def protocol_floor(n_robots: int, setup: LiveSetup) -> dict[str, Any]:
+    """The N-robot batch of ``bench live`` in the simulator: claims, p50 / p95 and the
+    split's parts, in ms, as ``bench live`` reports them."""
+    scenario, _ = batch_scenario(n_robots, setup)
+    graph = scenario.graph()
+    cbba = AsyncConfig(repair_fanout=REPAIR_FANOUT, narrow_relays=is_full_mesh(graph))
+    config = SimConfig(until=setup.batch_at + FLOOR_HORIZON_S, ledger=NodeConfig(), cbba=cbba)
+    trace = simulator(scenario, seed=setup.seed, config=config).run().trace
+    waits = [t - setup.batch_at for t in first_claims(trace).values()]
+    split = claim_split(trace, setup.batch_at)
+    return {
+        "robots": n_robots,
+        "committed": f"{len(waits)}/{len(scenario.tasks)}",
+        "p50_ms": _ms(waits, 50),
+        "p95_ms": _ms(waits, 95),
+        **{f"{part}_p50_ms": _ms(values, 50) for part, values in split.items()},
+    }
+
+
+def against_live(floor: dict[str, Any], live_p50_ms: float) -> dict[str, Any]:
+    """A floor row with the live p50 (the median over the size's runs) beside it."""
+    return floor | {
+        "live_p50_ms": live_p50_ms,
+        "live_minus_floor_ms": live_p50_ms - floor["p50_ms"],
+    }
+
+
+def _ms(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) * 1e3 if values else math.nan
