@@ -28,7 +28,8 @@ sends ``Forward(command)`` to the one it knows, and retries every
    every capable robot instead, the 20-robot batch of ``bench live`` claimed at
    p50 66-179 ms in the simulator over seeds 1-4, committed score 0.97-1.00 of
    sequential greedy's; skipping the robots that cannot win, 0-145 ms and
-   0.99-1.00.)  Wins are
+   0.99-1.00 -- both measured when the simulator still sent held-off changes at
+   ticks; now that it polls as the agents do, 0-100 ms and 0.99-1.00.)  Wins are
    checked after every table as well as on every tick, so a claim leaves as
    soon as the last acknowledgement arrives.
 3. A committed claim takes the task out of the auction for everyone (CBBA no
@@ -74,6 +75,7 @@ entry in order, for the simulator's Raft checker.
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -346,7 +348,11 @@ class RobotNode:
         """Local time at which ``poll`` has something to do (None: nothing held off)."""
         if not self.cbba.pending or self.stopped:
             return None
-        return self.cbba.last_broadcast + self.cbba.config.holdoff_s
+        last, holdoff = self.cbba.last_broadcast, self.cbba.config.holdoff_s
+        due = last + holdoff
+        while due - last < holdoff:  # rounding: at ``due`` the holdoff must have passed as
+            due = math.nextafter(due, math.inf)  # the tick measures it (now - last)
+        return due
 
     def arrived(self, now: float) -> None:
         """The world reports the robot at its task: the service time starts now."""

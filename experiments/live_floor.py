@@ -11,8 +11,10 @@ very same scenario -- the ``batch_scenario`` text the agents parse, the
 agents' CBBA configuration (``REPAIR_FANOUT``, narrowed relays on a full
 mesh, the holdoff and failure detector sized for the graph) and the ledger
 -- in virtual time, where computing costs nothing and the scenario's links
-(loopback: no delay, no loss) deliver at once.  What it measures is the
-floor a faster machine approaches; live minus floor is the machine's share.
+(loopback: no delay, no loss) deliver at once, and a held-off change leaves
+when its holdoff passes, as the agents poll for it (``netsim.sim``, ``poll``).
+What it measures is the floor a faster machine approaches; live minus floor
+is the machine's share.
 
 ``protocol_floor`` simulates ``FLOOR_HORIZON_S`` virtual seconds past the
 batch and reads its trace with the live benchmark's own functions

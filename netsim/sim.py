@@ -20,6 +20,13 @@ reaches when ``AsyncConfig.repair_fanout`` limits them.  Events:
 * ``deliver``: a frame reaches a robot whose core reads one message at a time
   (the ledger's ``RobotNode``, a ``core_factory`` core without ``on_messages``,
   or any robot with ``receive_s=None``), and is decoded and handled at once;
+* ``poll``: a ledger robot's held-off CBBA change falls due (``RobotNode.poll_due``).
+  The live agent wakes for it rather than for its next tick, and so does the
+  simulated robot: its table leaves when the holdoff has passed, up to a tick
+  (``tick_s``) sooner than at the tick -- and every claim waiting for it as an
+  acknowledgement with it.  Scheduled after each step of the robot from its
+  ``poll_due`` on its own clock; a poll that finds nothing due (the clock's rate
+  changed, the change went out at a tick) does nothing and is rescheduled.
 * ``fault``: the schedule's next fault is applied (``netsim.faults``).
 
 Robots see only their local clock: virtual time scaled by their clock rate
@@ -222,6 +229,8 @@ class Simulator:
         self.inbox: dict[tuple[int, int], list[Arrival]] = {}
         """(robot, receive instant number) -> the copies that robot reads then."""
         self._receive_phases: list[float] = self.phases.tolist()
+        self.poll_at: list[float | None] = [None] * fleet.n_robots
+        """Virtual time of each robot's scheduled ``poll`` event (None: none scheduled)."""
 
     # -- the event loop ---------------------------------------------------------
     def run(self) -> SimResult:
@@ -241,6 +250,7 @@ class Simulator:
             "tasks": self._on_tasks,
             "start": self._on_start,
             "fault": self._on_fault,
+            "poll": self._on_poll,
         }
         heap, pop, until, trace = self.heap, heapq.heappop, self.config.until, self.trace
         check, observer = self.config.check, self.observer
@@ -317,6 +327,30 @@ class Simulator:
         if self.paused[robot] is None:
             self._perform(robot, core.on_tick(self.local(robot)))
         self._push(self.now + self.config.tick_s, "tick", robot)
+
+    def _on_poll(self, robot: int) -> None:
+        if self.poll_at[robot] != self.now:
+            return  # superseded by an earlier poll, or the robot crashed since
+        self.poll_at[robot] = None
+        core = self.robots[robot]
+        if core is not None and self.paused[robot] is None:
+            self._perform(robot, core.poll(self.local(robot)))
+        if self.poll_at[robot] == self.now:  # it found nothing to do, and is due still:
+            raise AssertionError(f"robot {robot}: poll at {self.now} does not clear its due")
+
+    def _schedule_poll(self, robot: int, core: Any) -> None:
+        """A ``poll`` event when ``core``'s held-off change falls due (see "Events")."""
+        due = core.poll_due()
+        if due is None:
+            return
+        base_true, base_local, rate = self.clocks[robot]
+        at = max(self.now, base_true + (due - base_local) / rate)
+        while base_local + (at - base_true) * rate < due:  # rounding: the local clock
+            at = math.nextafter(at, math.inf)  # must read ``due`` then, or poll does nothing
+        scheduled = self.poll_at[robot]
+        if scheduled is None or at < scheduled:
+            self.poll_at[robot] = at
+            self._push(at, "poll", robot)
 
     def _on_tasks(self, tasks: list[int]) -> None:
         """The tasks of one arrival instant, announced together (``on_tasks``), as the
@@ -425,7 +459,7 @@ class Simulator:
         if name == "crash" and self.robots[robot] is not None:
             for src, _ in self.paused[robot] or []:
                 self._drop(src, robot, "down")  # a stopped process's buffer dies with it
-            self.robots[robot], self.paused[robot] = None, None
+            self.robots[robot], self.paused[robot], self.poll_at[robot] = None, None, None
             self.batching[robot] = False
             self.storage[robot].crash()
             self.raft_checker.forget(self.fleet.robots[robot].id)
@@ -462,6 +496,8 @@ class Simulator:
         core = self.robots[robot]
         if changed or (core is not None and core.changed):
             self.last_change = self.now
+        if core is not None and hasattr(core, "poll_due"):
+            self._schedule_poll(robot, core)
         src = self.ids[robot]
         storage = self.storage[robot]
         if storage.send_before_sync:
@@ -618,7 +654,7 @@ def default_voters(robots: Sequence[str]) -> tuple[str, ...]:
 
 def _robot_of(kind: str, data: Any) -> int | None:
     """The robot an event steps (None: a fault or task arrival, which may step many)."""
-    if kind in ("start", "tick"):
+    if kind in ("start", "tick", "poll"):
         return int(data)
     if kind in ("deliver", "receive"):
         return int(data[0])

@@ -281,3 +281,27 @@ def test_batch_claims_skip_only_rivals_that_cannot_win_and_keep_the_score(seed: 
     greedy = sga(fleet, scenario.bundle_limit)
     best = sum(path_score(fleet, p, schedule(fleet, r, p) or []) for r, p in enumerate(greedy))
     assert score >= 0.95 * best, f"seed={seed}: {score:.1f} vs greedy {best:.1f}"
+
+
+def test_a_held_off_change_leaves_when_its_holdoff_passes_not_at_the_next_tick():
+    """The live agent wakes when a ledger robot's held-off CBBA change falls due
+    (``RobotNode.poll_due``); the simulator schedules a ``poll`` event for it, so no
+    robot is ever found past its due time with the change unsent, whatever event
+    runs -- without the poll events, the 20-robot batch finds them waiting for ticks."""
+    scenario, _ = batch_scenario(20, LiveSetup(seed=1))
+    cbba = AsyncConfig(repair_fanout=REPAIR_FANOUT, narrow_relays=True)
+    overdue: list[tuple[float, int]] = []
+    polled = []
+
+    def observe(sim: Simulator) -> None:
+        for r, core in enumerate(sim.robots):
+            due = None if core is None or sim.paused[r] is not None else core.poll_due()
+            if due is not None and sim.local(r) > due:
+                overdue.append((sim.now, r))
+        polled.append(sim.heap and any(kind == "poll" for _, _, kind, _ in sim.heap))
+
+    config = SimConfig(until=4.0, ledger=NodeConfig(), cbba=cbba)
+    sim = simulator(scenario, seed=1, config=config, observer=observe)
+    sim.run()
+    assert not overdue, f"seed=1: held-off changes past due at {overdue[:5]}"
+    assert any(polled), "the batch holds changes off, so polls were scheduled"

@@ -284,10 +284,12 @@ def test_poll_sends_a_held_off_change_once_the_holdoff_has_passed_and_not_before
     assert set(node.cbba.bidder.bundle) == {0, 1}
     table = rival.on_tasks([0, 1], now).broadcast
     assert node.on_tables([table], now + 0.01).broadcast is None, "held off"
-    due = node.poll_due()
-    assert due == now + node.cbba.config.holdoff_s
+    due, holdoff = node.poll_due(), node.cbba.config.holdoff_s
+    assert due is not None and due - now >= holdoff > math.nextafter(due, -math.inf) - now, (
+        "the first clock reading at which the holdoff has passed as the tick measures it"
+    )
     assert node.poll(due - 0.01).broadcast is None and node.poll_due() == due
-    sent = node.poll(due + 1e-9).broadcast
+    sent = node.poll(due).broadcast  # exactly then: a driver that wakes at due finds it done
     assert sent is not None and sent.winners == (0, 1)
     assert node.poll_due() is None
 
