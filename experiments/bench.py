@@ -1,4 +1,4 @@
-"""Benchmarks: ``python3 -m experiments.bench allocate``, ``... sim``, ``... ledger``, ``... live``.
+"""Benchmarks: ``python3 -m experiments.bench allocate``, ``sim``, ``ledger``, ``live``, ``tables``.
 
 ``allocate`` times CBBA on random fleets of 10x30, 20x60, 50x150 and 100x300
 (robots x tasks) over full, ring and range graphs, and reports, per case,
@@ -22,6 +22,10 @@ kind) against 5 robots, all voters, at 0 % loss, measured in the same run.
 (``swarm.launch``, loopback, no world) and reports, for a batch of 2N tasks,
 the time to all claims committed, time-to-claim p50 / p95, messages/s, CPU
 and peak memory per process, against the smallest fleet, in the same run.
+
+``tables`` (``experiments.bench_tables``) prices each stage of a received CBBA
+table's way through an agent (header peek, decode, arrays, merge) on the
+tables of the ``live`` batch, simulated, against msgpack alone.
 
 Shared by both kinds: the fleet of a size (``generated_fleet(seed=robots)``,
 so a size means the same fleet in every kind), best-of-``repeat`` timing, the
@@ -193,6 +197,12 @@ def run_ledger(args: argparse.Namespace) -> None:
     bench_ledger.report(bench_ledger.LedgerSetup.from_args(args))
 
 
+def run_tables(args: argparse.Namespace) -> None:
+    from experiments import bench_tables  # imported here: bench_tables imports this module
+
+    bench_tables.report(args)
+
+
 def run_live(args: argparse.Namespace) -> None:
     from experiments import bench_live  # imported here: bench_live imports this module
 
@@ -201,10 +211,12 @@ def run_live(args: argparse.Namespace) -> None:
 
 # -- command line ----------------------------------------------------------------
 def _parser() -> argparse.ArgumentParser:
-    from experiments import bench_ledger, bench_live, bench_sim
+    from experiments import bench_ledger, bench_live, bench_sim, bench_tables
 
     parser = argparse.ArgumentParser(prog="python3 -m experiments.bench")
-    kinds = parser.add_subparsers(dest="kind", required=True, metavar="{allocate,sim,ledger,live}")
+    kinds = parser.add_subparsers(
+        dest="kind", required=True, metavar="{allocate,sim,ledger,live,tables}"
+    )
     allocate = kinds.add_parser("allocate", help="synchronous CBBA vs SGA on full/ring/range")
     _shared_flags(allocate, SIZES, repeat=3)
     allocate.add_argument("--seeds", type=int, default=20)
@@ -219,6 +231,9 @@ def _parser() -> argparse.ArgumentParser:
     live = kinds.add_parser("live", help="one process per robot over ZeroMQ, a batch of 2N tasks")
     bench_live.add_flags(live)
     live.set_defaults(run=run_live)
+    tables = kinds.add_parser("tables", help="what one received CBBA table costs, by stage")
+    bench_tables.add_flags(tables)
+    tables.set_defaults(run=run_tables)
     return parser
 
 

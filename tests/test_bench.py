@@ -13,9 +13,11 @@ import math
 import networkx as nx
 import pytest
 
+from consensus.messages import BidTable
 from experiments.bench import main, parse_sizes, positions, size_fleet
 from experiments.bench_sim import BASELINE_COLUMNS, SIM_COLUMNS, connecting_radius
 from netsim.topology import build_graph
+from swarm.wire import decode as wire_decode
 
 ALLOCATE_COLUMNS = [
     "case",
@@ -344,3 +346,24 @@ def test_live_floor_flag_prints_the_floor_beside_the_live_median(capsys, monkeyp
     assert "270.000" in floor_table and "230.000" in floor_table  # median 270, minus 40
     assert main(["live", "--robots", "5"]) in (0, None)
     assert "the protocol's floor" not in capsys.readouterr().out and floors == [5]
+
+
+def test_tables_prices_every_stage_of_a_received_table_against_msgpack(capsys):
+    """``bench tables``: the recorded frames are the batch's real CBBA tables (each one
+    the codec accepts), every stage is timed over all of them against msgpack alone
+    (ratio 1 for the baseline itself), and the merge is timed on every table the
+    simulated robots were handed."""
+    from experiments import bench_tables
+
+    seen = bench_tables.record(5, seed=1)
+    assert seen.frames and all(isinstance(wire_decode(f), BidTable) for f in seen.frames)
+    assert seen.merged > 0 and seen.merge_s > 0
+    assert main(["tables", "--robots", "5", "--repeat", "1"]) == 0
+    out = capsys.readouterr().out
+    for stage in ("msgpack (baseline)", "kind_of", "decode", "arrays", "merge (in place)"):
+        assert stage in out, stage
+    rows = bench_tables.rows(5, seed=1, repeat=1)
+    assert [r["stage"] for r in rows][0] == "msgpack (baseline)" and rows[0]["vs_msgpack"] == 1.0
+    assert {r["tables"] for r in rows[:4]} == {len(seen.frames)}
+    assert rows[4]["tables"] == seen.merged
+    assert all(r["us_per_table"] > 0 for r in rows)
