@@ -40,24 +40,19 @@ from __future__ import annotations
 
 import argparse
 import time
-import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import msgpack
 
-from consensus.async_cbba import AsyncConfig
 from consensus.cbba_fast import table_arrays
 from consensus.messages import BidTable
-from consensus.robot import NodeConfig, RobotNode
+from consensus.robot import RobotNode
 from experiments.bench import print_rows
-from experiments.bench_live import LiveSetup, batch_scenario
-from netsim.sim import SimConfig
-from netsim.topology import is_full_mesh
+from experiments.bench_live import LiveSetup
+from experiments.live_floor import batch_simulator
 from swarm import wire
-from swarm.agent import REPAIR_FANOUT
-from swarm.simulate import simulator
 
 HORIZON_S = 2.0
 """Virtual seconds simulated after the batch: the burst and its repairs."""
@@ -76,10 +71,6 @@ class Recorded:
 def record(n_robots: int, seed: int) -> Recorded:
     """Run the ``bench live`` batch of N robots in the simulator; keep every table frame
     and time every ``RobotNode.on_tables`` in place."""
-    setup = LiveSetup(seed=seed)
-    scenario, _ = batch_scenario(n_robots, setup)
-    cbba = AsyncConfig(repair_fanout=REPAIR_FANOUT, narrow_relays=is_full_mesh(scenario.graph()))
-    config = SimConfig(until=setup.batch_at + HORIZON_S, ledger=NodeConfig(), cbba=cbba)
     seen = Recorded()
 
     def encode(msg: Any) -> bytes:
@@ -88,7 +79,7 @@ def record(n_robots: int, seed: int) -> Recorded:
             seen.frames.append(frame)
         return frame
 
-    sim = simulator(scenario, seed=seed, config=config)
+    sim = batch_simulator(n_robots, LiveSetup(seed=seed), HORIZON_S)
     sim.encode = encode
     on_tables = RobotNode.on_tables
 
@@ -129,14 +120,11 @@ def rows(n_robots: int, seed: int, repeat: int) -> list[dict[str, Any]]:
     seen = min(runs, key=lambda run: run.merge_s)  # the same tables, so only the clock varies
     if not seen.frames:
         raise RuntimeError(f"the {n_robots}-robot batch broadcast no table")
-    bodies = [frame[:-4] for frame in seen.frames]
-    assert all(zlib.crc32(b).to_bytes(4, "big") == f[-4:] for b, f in zip(bodies, seen.frames))
     frames, n = seen.frames, len(seen.frames)
+    bodies = [frame[:-4] for frame in frames]  # without the CRC trailer (swarm.wire)
     base = per_table(lambda: bodies, lambda b: msgpack.unpackb(b, use_list=False), repeat)
     # Fresh message objects each pass: table_arrays is memoised per object, and a
     # receiver meets each table once.
-    fresh = [wire.decode(frame) for frame in frames[:1]]  # the codec accepts them
-    assert fresh and isinstance(fresh[0], BidTable)
     stages = [
         ("msgpack (baseline)", n, base),
         ("kind_of", n, per_table(lambda: frames, wire.kind_of, repeat)),

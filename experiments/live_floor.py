@@ -34,7 +34,7 @@ import numpy as np
 from consensus.async_cbba import AsyncConfig
 from consensus.robot import NodeConfig
 from experiments.bench_live import LiveSetup, batch_scenario, claim_split, first_claims
-from netsim.sim import SimConfig
+from netsim.sim import SimConfig, Simulator
 from netsim.topology import is_full_mesh
 from swarm.agent import REPAIR_FANOUT
 from swarm.simulate import simulator
@@ -47,19 +47,27 @@ FLOOR_COLUMNS = (
 ).split()
 
 
+def batch_simulator(n_robots: int, setup: LiveSetup, horizon_s: float) -> Simulator:
+    """The N-robot batch of ``bench live`` in the simulator, as the agents run it (their
+    CBBA configuration, the ledger), to ``horizon_s`` virtual seconds past the batch.
+    The CBBA configuration is left unsized: ``simulator`` sizes it for the graph as
+    ``swarm.agent.cbba_config`` does (sizing twice would scale the holdoff twice)."""
+    scenario, _ = batch_scenario(n_robots, setup)
+    cbba = AsyncConfig(repair_fanout=REPAIR_FANOUT, narrow_relays=is_full_mesh(scenario.graph()))
+    config = SimConfig(until=setup.batch_at + horizon_s, ledger=NodeConfig(), cbba=cbba)
+    return simulator(scenario, seed=setup.seed, config=config)
+
+
 def protocol_floor(n_robots: int, setup: LiveSetup) -> dict[str, Any]:
     """The N-robot batch of ``bench live`` in the simulator: claims, p50 / p95 and the
     split's parts, in ms, as ``bench live`` reports them."""
-    scenario, _ = batch_scenario(n_robots, setup)
-    graph = scenario.graph()
-    cbba = AsyncConfig(repair_fanout=REPAIR_FANOUT, narrow_relays=is_full_mesh(graph))
-    config = SimConfig(until=setup.batch_at + FLOOR_HORIZON_S, ledger=NodeConfig(), cbba=cbba)
-    trace = simulator(scenario, seed=setup.seed, config=config).run().trace
+    sim = batch_simulator(n_robots, setup, FLOOR_HORIZON_S)
+    trace = sim.run().trace
     waits = [t - setup.batch_at for t in first_claims(trace).values()]
     split = claim_split(trace, setup.batch_at)
     return {
         "robots": n_robots,
-        "committed": f"{len(waits)}/{len(scenario.tasks)}",
+        "committed": f"{len(waits)}/{sim.fleet.n_tasks}",
         "p50_ms": _ms(waits, 50),
         "p95_ms": _ms(waits, 95),
         **{f"{part}_p50_ms": _ms(values, 50) for part, values in split.items()},

@@ -20,6 +20,7 @@ from consensus.robot import NodeConfig
 from consensus.scoring import path_score, schedule
 from experiments.baselines import sga
 from experiments.bench_live import LiveSetup, batch_scenario
+from experiments.live_floor import batch_simulator
 from netsim.invariants import ExecutionChecker, Violation
 from netsim.sim import SimConfig, Simulator
 from swarm import wire
@@ -288,8 +289,6 @@ def test_a_held_off_change_leaves_when_its_holdoff_passes_not_at_the_next_tick()
     (``RobotNode.poll_due``); the simulator schedules a ``poll`` event for it, so no
     robot is ever found past its due time with the change unsent, whatever event
     runs -- without the poll events, the 20-robot batch finds them waiting for ticks."""
-    scenario, _ = batch_scenario(20, LiveSetup(seed=1))
-    cbba = AsyncConfig(repair_fanout=REPAIR_FANOUT, narrow_relays=True)
     overdue: list[tuple[float, int]] = []
     polled = []
 
@@ -300,8 +299,8 @@ def test_a_held_off_change_leaves_when_its_holdoff_passes_not_at_the_next_tick()
                 overdue.append((sim.now, r))
         polled.append(sim.heap and any(kind == "poll" for _, _, kind, _ in sim.heap))
 
-    config = SimConfig(until=4.0, ledger=NodeConfig(), cbba=cbba)
-    sim = simulator(scenario, seed=1, config=config, observer=observe)
+    sim = batch_simulator(20, LiveSetup(seed=1), horizon_s=1.0)
+    sim.observer = observe
     sim.run()
     assert not overdue, f"seed=1: held-off changes past due at {overdue[:5]}"
     assert any(polled), "the batch holds changes off, so polls were scheduled"
