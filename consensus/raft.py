@@ -224,12 +224,16 @@ class RaftNode(NodeState):
         return True
 
     def _reply_to_stale(self, sender: str, msg: RaftMessage) -> None:
-        """Tell a stale leader or pre-candidate our term, so it can catch up (etcd rule)."""
+        """Tell a stale leader (etcd's rule with CheckQuorum or PreVote) or any stale
+        (pre-)candidate our term, so it can catch up (§5.1: the reply carries the term).
+        etcd ignores a stale vote request; that can strand a candidate whose log is the
+        newest below the term of one whose stale configuration lets it never win, both
+        campaigning at one term per timeout (found by the Raft property sweep)."""
         tells_term = self._config.check_quorum or self._config.pre_vote
         if isinstance(msg, AppendEntries | InstallSnapshot) and tells_term:
             self._send(sender, AppendResponse(term=self._term, success=False, match_index=0))
-        elif isinstance(msg, RequestVote) and msg.pre_vote:
-            self._send(sender, VoteResponse(term=self._term, granted=False, pre_vote=True))
+        elif isinstance(msg, RequestVote):
+            self._send(sender, VoteResponse(term=self._term, granted=False, pre_vote=msg.pre_vote))
 
     def _in_lease(self) -> bool:
         """Heard from a leader within the election timeout (CheckQuorum's lease)."""
@@ -404,9 +408,16 @@ class RaftNode(NodeState):
 
     def _send_append(self, peer: str, urgency: str = "data") -> None:
         """Send what ``peer`` lacks from next_index on (see Tracker.next_message)."""
-        limit = self._config.max_entries_per_msg
+        config = self._config
         msg = self._state.progress.next_message(
-            peer, self._log, self._term, self._commit, limit, urgency, self._config.resend_every
+            peer,
+            self._log,
+            self._term,
+            self._commit,
+            config.max_entries_per_msg,
+            urgency,
+            config.resend_every,
+            config.max_inflight,
         )
         if msg is not None:
             self._send(peer, msg)
@@ -415,7 +426,7 @@ class RaftNode(NodeState):
         pr = self._state.progress.peers.get(sender)
         if self._role != LEADER or pr is None:
             return
-        pr.active, pr.inflight = True, False
+        pr.active = True
         if msg.success:
             match = min(msg.match_index, self._log.last_index)
             urgency = self._state.progress.acknowledged(sender, match, self._commit)
@@ -525,7 +536,7 @@ class RaftNode(NodeState):
             self._set_role(self._follower_role(), self._leader)
 
     def _sync_progress(self) -> None:
-        self._state.progress.sync(self._peers(), self._log.last_index)
+        self._state.progress.sync(self._peers(), self._log.last_index, self._membership.voters)
 
     # ---- helpers ---------------------------------------------------------------------
 

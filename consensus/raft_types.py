@@ -40,13 +40,16 @@ class RaftConfig:
     election_ticks: int = 10
     heartbeat_ticks: int = 1
     learner_heartbeat_every: int = 1
-    resend_every: int = 1
-    """While an append to a peer is unacknowledged, every n-th heartbeat resends it
-    (the others to that peer are skipped; keep it below ``election_ticks``)."""
     """Learners get every n-th heartbeat only.  They never campaign, so a heartbeat
     is for them only a retransmission and a commit carrier, and new entries and
     commits reach them at once anyway; with many learners the leader's fan-out
     is mostly these."""
+    resend_every: int = 1
+    """While a probing append to a peer is unacknowledged, every n-th heartbeat resends
+    it (the others to that peer are skipped; keep it below ``election_ticks``)."""
+    max_inflight: int = 1
+    """Appends a replicating peer may have unacknowledged (etcd's MaxInflightMsgs);
+    ``consensus.raft_progress`` explains the window."""
     pre_vote: bool = True
     check_quorum: bool = True
     max_entries_per_msg: int = 64
@@ -62,6 +65,8 @@ class RaftConfig:
             raise UsageError("RaftConfig.resend_every: must be in [1, election_ticks)")
         if self.learner_heartbeat_every < 1:
             raise UsageError("RaftConfig.learner_heartbeat_every: must be >= 1")
+        if self.max_inflight < 1:
+            raise UsageError("RaftConfig.max_inflight: must be >= 1")
         if self.max_entries_per_msg < 1:
             raise UsageError("RaftConfig.max_entries_per_msg: must be >= 1")
         if self.snapshot_threshold is not None and self.snapshot_threshold < 1:

@@ -166,7 +166,7 @@ class NodeConfig:
     task's duration counts from ``arrived``.  False: the work is the duration alone."""
     raft: RaftConfig = field(
         default_factory=lambda: RaftConfig(
-            election_ticks=10, learner_heartbeat_every=5, resend_every=3
+            election_ticks=10, learner_heartbeat_every=5, resend_every=3, max_inflight=4
         )
     )
     bugs: LedgerBugs = field(default_factory=LedgerBugs)

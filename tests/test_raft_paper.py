@@ -129,7 +129,10 @@ def test_higher_term_makes_any_role_a_follower_of_that_term(
     "msg, reply",
     [
         (app(1, (0, 0)), AppendResponse(term=2, success=False, match_index=0)),
-        (RequestVote(term=1, last_log_index=9, last_log_term=1, pre_vote=False), None),
+        (
+            RequestVote(term=1, last_log_index=9, last_log_term=1, pre_vote=False),
+            VoteResponse(term=2, granted=False, pre_vote=False),
+        ),
         (
             RequestVote(term=1, last_log_index=9, last_log_term=1, pre_vote=True),
             VoteResponse(term=2, granted=False, pre_vote=True),
@@ -141,8 +144,8 @@ def test_higher_term_makes_any_role_a_follower_of_that_term(
 def test_stale_term_is_rejected_with_our_term_or_ignored(
     msg: RaftMessage, reply: RaftMessage | None
 ) -> None:
-    """§5.1: a request with a stale term is rejected; a stale leader or pre-candidate is told
-    our term so that it can catch up (etcd's rule with CheckQuorum/PreVote)."""
+    """§5.1: a request with a stale term is rejected; a stale leader (etcd's rule with
+    CheckQuorum/PreVote) or (pre-)candidate is told our term so that it can catch up."""
     n = node(term=2)
     ready = n.step("2", msg)
     assert [s.msg for s in ready.messages] == ([reply] if reply else [])
@@ -628,19 +631,100 @@ def test_learners_get_every_nth_heartbeat_and_every_new_entry_at_once() -> None:
     assert {s.to for s in n.propose(b"x").messages} == {"2", "3", "4", "5"}
 
 
-def test_an_unacknowledged_append_is_resent_on_every_nth_heartbeat_only() -> None:
-    """``resend_every``: while "2" has not answered, heartbeats to it are skipped but
-    every n-th, which resends the entries; "3", up to date, hears every heartbeat."""
+def test_a_probing_append_is_resent_on_every_nth_heartbeat_only() -> None:
+    """``resend_every``: while "2" has not answered its first append (it is probing),
+    heartbeats to it are skipped but every n-th, which resends the entries; "3",
+    replicating, hears every heartbeat."""
     n = win(node(resend_every=3))
     ack(n, "3", n.last_index)
-    ack(n, "2", n.last_index)
     n.propose(b"x")
     ack(n, "3", n.last_index)
     to_2 = [sent(n.tick(), AppendEntries) for _ in range(6)]
     resent = [[m for to, m in beat if to == "2"] for beat in to_2]
     assert [len(r) for r in resent] == [0, 0, 1, 0, 0, 1]
     assert all(m.entries and m.entries[-1].command == b"x" for r in resent for m in r)
+    assert all(m.prev_log_index == 0 for r in resent for m in r)  # the probe's guess stays
     assert all(any(to == "3" for to, _ in beat) for beat in to_2)
+
+
+def replicating(**config: object) -> RaftNode:
+    """A leader of 1, 2, 3 whose peers have acknowledged its no-op: both replicate."""
+    n = win(node(**config))
+    ack(n, "2", 1)
+    ack(n, "3", 1)
+    return n
+
+
+def appends(ready: Ready, peer: str) -> list[tuple[int, list[int], int]]:
+    """The appends ``ready`` sends ``peer``: (prev_log_index, entry indices, commit)."""
+    return [
+        (m.prev_log_index, [e.index for e in m.entries], m.leader_commit)
+        for to, m in sent(ready, AppendEntries)
+        if to == peer and isinstance(m, AppendEntries)
+    ]
+
+
+def test_a_replicating_peer_gets_appends_pipelined_up_to_max_inflight() -> None:
+    """etcd's StateReplicate: each append advances ``next`` past what it carries, so the
+    next proposal goes at once, from there, until ``max_inflight`` are unacknowledged;
+    an acknowledgement frees the window up to its index and the waiting entry leaves."""
+    n = replicating(max_inflight=2)
+    to_2 = [appends(n.propose(c), "2") for c in (b"x", b"y", b"z")]
+    assert to_2 == [[(1, [2], 1)], [(2, [3], 1)], []]
+    assert appends(ack(n, "2", 2), "2") == [(3, [4], 2)]
+
+
+def test_a_new_commit_reaches_a_peer_with_an_append_in_flight_at_once() -> None:
+    """A commit advanced by "2" goes to "3" as an empty append from its optimistic
+    ``next`` without waiting for "3" to answer, so "3" can commit everything it holds."""
+    n = replicating(max_inflight=1)
+    n.propose(b"x")
+    ready = ack(n, "2", 2)
+    assert n.commit_index == 2
+    assert sent(ready, AppendEntries) == [(p, app(1, (1, 2), (), commit=2)) for p in ("2", "3")]
+    follower = node("3", term=1, log=(Entry(term=1, index=1, command=b""),))
+    follower.step("1", app(1, (1, 1), (Entry(term=1, index=2, command=b"x"),), commit=1))
+    follower.step("1", app(1, (1, 2), (), commit=2))
+    assert follower.commit_index == 2
+
+
+def test_a_rejection_while_replicating_probes_from_match_and_an_older_one_is_ignored() -> None:
+    """A loss shows as a rejection above ``match``: back to probing from ``match + 1``,
+    resending what was lost, one append at a time.  A rejection at or below ``match``
+    answers an append older than the acknowledgement and changes nothing."""
+    n = replicating(max_inflight=4)
+    n.propose(b"x")
+    n.propose(b"y")
+    assert sent(nack(n, "2", rejected=1), AppendEntries) == []  # stale: 1 <= match
+    assert appends(n.propose(b"z"), "2") == [(3, [4], 1)]  # still pipelined
+    ready = nack(n, "2", rejected=2)  # the append of x was lost: y's was refused
+    assert [to for to, _ in sent(ready, AppendEntries)] == ["2"]
+    assert appends(ready, "2") == [(1, [2, 3, 4], 1)]
+    assert appends(n.propose(b"w"), "2") == []  # probing: one at a time
+    assert appends(ack(n, "2", 4), "2") == [(4, [5], 4)]  # replicating again: w leaves
+    assert appends(n.propose(b"v"), "2") == [(5, [6], 4)]
+
+
+def test_a_learner_keeps_one_append_in_flight_and_hears_a_commit_with_its_answer() -> None:
+    """Learners always probe: a proposal made while a learner's append is unanswered waits
+    for the answer, and so does the commit; voters "2" and "3" are pipelined meanwhile."""
+    n = win(node(learners=["4"], max_inflight=4))
+    for peer in ("2", "3", "4"):
+        ack(n, peer, 1)
+    assert [to for to, _ in sent(n.propose(b"x"), AppendEntries)] == ["2", "3", "4"]
+    assert [to for to, _ in sent(n.propose(b"y"), AppendEntries)] == ["2", "3"]
+    assert [to for to, _ in sent(ack(n, "2", 3), AppendEntries)] == ["2", "3"]  # the commit
+    assert n.commit_index == 3
+    assert appends(ack(n, "4", 2), "4") == [(2, [3], 3)]
+
+
+def nack(n: RaftNode, peer: str, rejected: int) -> Ready:
+    """``peer`` refuses the append whose prev_log_index was ``rejected``: it holds the
+    leader's log up to index 1 only."""
+    reply = AppendResponse(
+        term=n.term, success=False, match_index=rejected, hint_index=1, hint_term=1
+    )
+    return n.step(peer, reply)
 
 
 def test_learner_replicates_but_does_not_count_toward_a_quorum() -> None:
