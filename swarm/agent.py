@@ -32,7 +32,8 @@ submitted to the running swarm arrive through ``RUN/inbox`` (``swarm.submit``)
 and fill the reserved slots (``config.json`` ``submit_slots``).
 
 ``SWARM_PROFILE=DIR`` in the environment runs the agent under ``cProfile`` and
-writes ``DIR/ROBOT.prof`` (CPU seconds) when it ends; ``python3 -m pstats`` reads it.
+writes ``DIR/ROBOT.prof`` (the main thread's CPU seconds) when it ends;
+``python3 -m pstats`` reads it.
 """
 
 from __future__ import annotations
@@ -474,7 +475,9 @@ def main(argv: list[str] | None = None) -> int:
     profile_dir = os.environ.get("SWARM_PROFILE")
     if not profile_dir:
         return run_until_stopped(agent, body)
-    profiler = cProfile.Profile(time.process_time)  # CPU seconds: fair under contention
+    # The main thread's CPU seconds: fair under contention, and zmq's I/O threads'
+    # CPU is not charged to whatever Python function happened to be running.
+    profiler = cProfile.Profile(time.thread_time)
     try:
         return run_until_stopped(agent, lambda: profiler.runcall(body))
     finally:
