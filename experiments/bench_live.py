@@ -2,7 +2,7 @@
 
 ``python3 -m experiments.bench live [--robots 5,20,50,100] [--limit S]
 [--batch-at S] [--task-duration S] [--start-per-robot S] [--seed N] [--repeat K]
-[--keep] [--floor]``
+[--keep] [--floor] [--floor-hop-ms MS]``
 
 Theory of operation
 -------------------
@@ -160,6 +160,8 @@ class LiveSetup:
     """Runs of each fleet size: the same scenario and seed, so only the timing varies."""
     floor: bool = False
     """Also simulate each size's batch: the protocol's floor (``experiments.live_floor``)."""
+    floor_hop_ms: float = 0.0
+    """The floor's links: lognormal hops of this median (``live_floor.HOP_SIGMA``); 0: instant."""
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> LiveSetup:
@@ -188,6 +190,16 @@ def parse_count(text: str) -> int:
     if not (text.strip().isdigit() and int(text) >= 1):
         raise UsageError(f"expected a positive whole number, got {text!r}")
     return int(text)
+
+
+def parse_hop_ms(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0):
+        raise UsageError(f"expected a hop of 0 ms or more, got {text!r}")
+    return value
 
 
 def parse_seconds(text: str) -> float:
@@ -225,6 +237,12 @@ def add_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeat", type=_argtype(parse_count), default=1, help="runs per N")
     parser.add_argument(
         "--floor", action="store_true", help="also the same batch in the simulator (no CPU cost)"
+    )
+    parser.add_argument(
+        "--floor-hop-ms",
+        type=_argtype(parse_hop_ms),
+        default=0.0,
+        help="the floor's median hop (lognormal); 0: instant loopback",
     )
     parser.add_argument(
         "--topology", default="full", choices=("full", "ring", "line", "grid"), help="CBBA gossip"
@@ -594,7 +612,9 @@ def print_floor(setup: LiveSetup, live: Sequence[dict[str, Any]]) -> None:
     ]
     print_rows(
         [_only(row, live_floor.FLOOR_COLUMNS) for row in rows],
-        "the protocol's floor: the same batch in the simulator (no CPU cost, loopback links)",
+        "the protocol's floor: the same batch in the simulator (no CPU cost, "
+        + live_floor.links_of(setup)
+        + ")",
     )
 
 

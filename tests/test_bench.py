@@ -318,6 +318,33 @@ def test_the_protocol_floor_simulates_the_live_batch_and_counts_as_the_live_benc
     assert list(bench_live._only(row, live_floor.FLOOR_COLUMNS)) == live_floor.FLOOR_COLUMNS
 
 
+def test_a_floor_with_slow_hops_delays_every_frame_and_says_so():
+    """``--floor-hop-ms``: the floor's links delay each frame by a lognormal hop, so
+    the ledger's round trips cost time there (the instant floor commits at once), the
+    run stays deterministic, and the table's title names the hops."""
+    from experiments import bench_live, live_floor
+
+    instant = live_floor.protocol_floor(5, bench_live.LiveSetup(seed=1))
+    slow = bench_live.LiveSetup(seed=1, floor_hop_ms=8.0)
+    floor = live_floor.protocol_floor(5, slow)
+    assert floor["committed"] == "10/10" and instant["commit_p50_ms"] == 0.0
+    assert floor["commit_p50_ms"] > 2 * 8.0  # forward, append and answer, commit: >= 3 hops
+    assert live_floor.protocol_floor(5, slow) == floor
+    assert "median 8 ms" in live_floor.links_of(slow)
+    assert live_floor.links_of(bench_live.LiveSetup()) == "loopback links"
+
+
+def test_floor_hops_must_be_a_time_of_zero_or_more(capsys):
+    from experiments import bench_live
+
+    assert bench_live.parse_hop_ms("0") == 0.0
+    assert bench_live.parse_hop_ms("7.5") == 7.5
+    for bad in ("-1", "nan", "inf", "slow"):
+        with pytest.raises(SystemExit):
+            main(["live", "--floor-hop-ms", bad])
+        assert "hop of 0 ms or more" in capsys.readouterr().err
+
+
 def test_live_floor_flag_prints_the_floor_beside_the_live_median(capsys, monkeypatch):
     """``--floor``: one floor row per size, against the median live p50 of its runs."""
     from experiments import bench_live, live_floor
