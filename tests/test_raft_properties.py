@@ -292,6 +292,25 @@ def test_same_seed_same_run_and_different_seed_different_run() -> None:
     assert first.trace != other.trace
 
 
+def test_a_candidate_below_a_stranded_candidates_term_learns_it_and_the_cluster_converges():
+    """Found by the sweep (PreVote off, reconfiguration on): a candidate holding the newest
+    log campaigned below the term of one whose stale configuration let it never win, and
+    its vote requests, stale there, were ignored -- both rose one term per timeout for
+    ever.  Refused with our term (§5.1), it catches up and wins."""
+    schedule = Schedule(
+        seed=3,
+        loss=0.0,
+        duplicate=0.1,
+        snapshot_threshold=3,
+        pre_vote=False,
+        check_quorum=True,
+        reconfigure=True,
+    )
+    assert schedule.live
+    cluster = run(schedule)  # an AssertionError if it does not converge after healing
+    assert cluster.leader() is not None
+
+
 # ---- the checkers can fail: planted bugs --------------------------------------------
 
 
