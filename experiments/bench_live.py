@@ -193,22 +193,21 @@ def parse_count(text: str) -> int:
 
 
 def parse_hop_ms(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value >= 0):
-        raise UsageError(f"expected a hop of 0 ms or more, got {text!r}")
-    return value
+    return _finite(text, lambda value: value >= 0, "a hop of 0 ms or more")
 
 
 def parse_seconds(text: str) -> float:
+    return _finite(text, lambda value: value > 0, "a positive number of seconds")
+
+
+def _finite(text: str, ok: Callable[[float], bool], what: str) -> float:
+    """``text`` as a finite float that ``ok`` accepts, else UsageError naming ``what``."""
     try:
         value = float(text)
     except ValueError:
         value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise UsageError(f"expected a positive number of seconds, got {text!r}")
+    if not (math.isfinite(value) and ok(value)):
+        raise UsageError(f"expected {what}, got {text!r}")
     return value
 
 
