@@ -81,7 +81,7 @@ import numpy as np
 import numpy.typing as npt
 
 from consensus.cbba import NONE, Bidder, BidState, beats
-from consensus.cbba_fast import MemoBidder, consensus, table_arrays
+from consensus.cbba_fast import MemoBidder, consensus
 from consensus.errors import UsageError
 from consensus.fleet import Fleet
 from consensus.messages import BidTable
@@ -251,13 +251,11 @@ class AsyncBidder:
         self.changed = False
         initial = state.timestamps.copy()
         before = self._fingerprint()
-        bids, winners = before[0], before[1]
         rebuild: bool | None = None
         for msg in msgs:
-            acted = self._merge(msg, bids, winners)
+            acted = self._merge(msg)
             if acted is not None:
                 rebuild = acted or bool(rebuild)
-                bids, winners = state.winning_bids.tobytes(), state.winners.tobytes()
         self._heard(state.timestamps > initial, now)
         if rebuild is None:
             return _NOTHING
@@ -266,34 +264,20 @@ class AsyncBidder:
             self.named.update(state.winners[moved].tolist())
         return self._after_change(now, before, rebuild=rebuild)
 
-    def _merge(self, msg: BidTable, bids: bytes, winners: bytes) -> bool | None:
-        """Table 1 with one table (``bids``, ``winners``: ours, as bytes).  None: nothing
-        but timestamps merged (stale, foreign or equal table); else whether a cell was
-        updated or reset, and the tasks it names are known."""
+    def _merge(self, msg: BidTable) -> bool | None:
+        """Table 1 with one table (``cbba_fast.consensus``).  None: nothing but
+        timestamps merged (stale, foreign or equal table); else whether a cell was
+        updated or reset, and the tasks it names are known -- Table 1 does not read
+        the known tasks, so that may follow it.  Then, as ``Bidder.receive`` does,
+        release: the tasks it frees are reset, and the next table of the batch meets
+        them so."""
         fleet, state = self.bidder.fleet, self.bidder.state
         if len(msg.winners) != fleet.n_tasks or len(msg.timestamps) != fleet.n_robots:
             return None
         k = msg.sender
         if k == self.robot or msg.timestamps[k] < state.timestamps[k]:
             return None
-        table = table_arrays(msg)
-        acted: bool | None = None
-        if not table.exact:  # compare what was sent, as sent
-            same = msg.winners == tuple(state.winners.tolist()) and msg.winning_bids == tuple(
-                state.winning_bids.tolist()
-            )
-            if not same:
-                acted = consensus(self.robot, state, msg, table)
-        elif table.winners_bytes != winners or table.bids_bytes != bids:
-            acted = consensus(self.robot, state, msg, table, unless_equal=True)
-        if acted is None:
-            # Same winners and bids: every Table 1 cell leaves; only news ages.
-            np.maximum(state.timestamps, table.timestamps, out=state.timestamps)
-            return None
-        # Table 1 does not read the known tasks, so this may follow it.  Then, as
-        # Bidder.receive does, release: the tasks it frees are reset, and the next
-        # table of the batch meets them so.
-        self.bidder.known |= table.named & ~self.closed
+        acted = consensus(self.robot, state, msg, self.bidder.known, self.closed)
         if acted:
             self.bidder.release_outbid()
         return acted

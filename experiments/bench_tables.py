@@ -22,8 +22,8 @@ live costs are higher -- about twice, measured in the agents):
   (``swarm.agent.split_frames``);
 * ``decode``: ``wire.decode`` -- checksum, msgpack, building and validating the
   ``BidTable``;
-* ``arrays``: ``consensus.cbba_fast.table_arrays``, the arrays the merge reads;
-* ``merge``: ``RobotNode.on_tables`` -- Table 1, release, rebuild, claim duties
+* ``merge``: ``RobotNode.on_tables`` -- Table 1 (compiled: ``consensus.table1``),
+  release, rebuild, claim duties
   -- timed in place during the simulated run, per table it was handed (its
   state must be the run's own, so it cannot be replayed out of order; the
   best of ``--repeat`` runs, which differ only in their clock readings).  The
@@ -46,7 +46,6 @@ from typing import Any
 
 import msgpack
 
-from consensus.cbba_fast import table_arrays
 from consensus.messages import BidTable
 from consensus.robot import RobotNode
 from experiments.bench import print_rows
@@ -123,13 +122,10 @@ def rows(n_robots: int, seed: int, repeat: int) -> list[dict[str, Any]]:
     frames, n = seen.frames, len(seen.frames)
     bodies = [frame[:-4] for frame in frames]  # without the CRC trailer (swarm.wire)
     base = per_table(lambda: bodies, lambda b: msgpack.unpackb(b, use_list=False), repeat)
-    # Fresh message objects each pass: table_arrays is memoised per object, and a
-    # receiver meets each table once.
     stages = [
         ("msgpack (baseline)", n, base),
         ("kind_of", n, per_table(lambda: frames, wire.kind_of, repeat)),
         ("decode", n, per_table(lambda: frames, wire.decode, repeat)),
-        ("arrays", n, per_table(lambda: [wire.decode(f) for f in frames], table_arrays, repeat)),
         ("merge (in place)", seen.merged, seen.merge_s / max(1, seen.merged)),
     ]
     return [

@@ -387,10 +387,10 @@ def test_tables_prices_every_stage_of_a_received_table_against_msgpack(capsys):
     assert seen.merged > 0 and seen.merge_s > 0
     assert main(["tables", "--robots", "5", "--repeat", "1"]) == 0
     out = capsys.readouterr().out
-    for stage in ("msgpack (baseline)", "kind_of", "decode", "arrays", "merge (in place)"):
+    for stage in ("msgpack (baseline)", "kind_of", "decode", "merge (in place)"):
         assert stage in out, stage
     rows = bench_tables.rows(5, seed=1, repeat=1)
     assert [r["stage"] for r in rows][0] == "msgpack (baseline)" and rows[0]["vs_msgpack"] == 1.0
-    assert {r["tables"] for r in rows[:4]} == {len(seen.frames)}
-    assert rows[4]["tables"] == seen.merged
+    assert {r["tables"] for r in rows[:3]} == {len(seen.frames)}
+    assert rows[3]["tables"] == seen.merged
     assert all(r["us_per_table"] > 0 for r in rows)

@@ -17,10 +17,10 @@ The stated bound: SETTLE_BOUND_S = 30 virtual seconds after the last heal.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
 from collections import Counter
+from pathlib import Path
 
 import networkx as nx
 import numpy as np
@@ -29,11 +29,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
-from consensus import cbba_fast
 from consensus.allocation import Allocation
 from consensus.async_cbba import AsyncBidder, AsyncConfig, Output, destination
-from consensus.cbba import NONE, Bidder, BidState, apply_actions, resolve
-from consensus.cbba_fast import consensus, table1_action, table_arrays
+from consensus.cbba import NONE, RESET, UPDATE, Bidder, BidState, apply_actions, resolve
+from consensus.cbba_fast import consensus
 from consensus.errors import UsageError
 from consensus.fleet import Fleet, Robot, Task
 from consensus.messages import BidTable
@@ -663,11 +662,15 @@ def table1_cases(draw):
     return receiver, mine, msg
 
 
-@pytest.mark.parametrize("vector_cells", [1, 10**9], ids=["numpy", "scalar"])
-@settings(max_examples=400, deadline=None)
-@given(table1_cases())
-def test_sparse_table1_is_exactly_resolve_and_apply(vector_cells, case):
+@settings(max_examples=800, deadline=None)
+@given(table1_cases(), st.data())
+def test_compiled_table1_is_exactly_resolve_and_apply(case, data):
+    """The compiled merge against the plain rules, cell for cell and bit for bit: the
+    same winners, bids and stamps as ``resolve`` + ``apply_actions``, except that
+    nothing is done -- only stamps merged -- when the tables are equal in value (and
+    only then); the tasks the table names become known unless closed, if a cell ran."""
     receiver, mine, msg = case
+    n_tasks = len(msg.winners)
     rows = BidState(
         mine.winning_bids[None, :].copy(),
         mine.winners[None, :].copy(),
@@ -675,35 +678,53 @@ def test_sparse_table1_is_exactly_resolve_and_apply(vector_cells, case):
     )
     incoming = BidState.of(msg)
     apply_actions(rows, resolve(np.array([receiver]), rows, msg.sender, incoming), incoming)
-    twin = BidState(mine.winning_bids.copy(), mine.winners.copy(), mine.timestamps.copy())
-    with vector_from(vector_cells):
-        consensus(receiver, mine, msg, table_arrays(msg))
-        unless = consensus(receiver, twin, msg, table_arrays(msg), unless_equal=True)
-    assert mine.winners.tolist() == rows.winners[0].tolist()
-    assert mine.winning_bids.tobytes() == rows.winning_bids[0].tobytes()
-    assert mine.timestamps.tolist() == rows.timestamps[0].tolist()
-    equal = msg.winners == tuple(twin.winners.tolist()) and msg.winning_bids == tuple(
-        twin.winning_bids.tolist()
+    closed = np.array(data.draw(st.lists(st.booleans(), min_size=n_tasks, max_size=n_tasks)))
+    known = np.zeros(n_tasks, dtype=bool)
+    equal = msg.winners == tuple(mine.winners.tolist()) and msg.winning_bids == tuple(
+        mine.winning_bids.tolist()
     )
-    if unless is None:  # equal in value: nothing done
-        assert equal
+    acted = consensus(receiver, mine, msg, known, closed)
+    assert mine.winners.tolist() == rows.winners[0].tolist()
+    assert mine.timestamps.tolist() == rows.timestamps[0].tolist()
+    assert (acted is None) == equal
+    if equal:  # nothing done: equal in value to what resolve copies (-0.0 over 0.0)
+        assert mine.winning_bids.tolist() == rows.winning_bids[0].tolist() and not known.any()
     else:
-        assert twin.winning_bids.tobytes() == mine.winning_bids.tobytes()
-        assert twin.winners.tolist() == mine.winners.tolist()
+        assert mine.winning_bids.tobytes() == rows.winning_bids[0].tobytes()
+        assert known.tolist() == ((np.array(msg.winners) != NONE) & ~closed).tolist()
 
 
-@contextlib.contextmanager
-def vector_from(cells):
-    """Run Table 1 in numpy from ``cells`` differing tasks on (1: always)."""
-    kept, cbba_fast.VECTOR_CELLS = cbba_fast.VECTOR_CELLS, cells
-    try:
-        yield
-    finally:
-        cbba_fast.VECTOR_CELLS = kept
+def test_the_compiled_merge_is_built_from_the_current_source():
+    """An edited ``table1.pyx`` runs only once rebuilt: a module older than its source
+    is stale (reinstall: ``python3 -m pip install -e .``)."""
+    from consensus import table1
+
+    source = Path(table1.__file__).with_name("table1.pyx")
+    assert Path(table1.__file__).suffix != ".pyx" and source.exists()
+    assert Path(table1.__file__).stat().st_mtime >= source.stat().st_mtime, (
+        f"{table1.__file__} is older than {source}: rebuild it"
+    )
 
 
-def test_every_table1_cell_in_scalar_form_matches_the_table():
-    """Row by row: each (sender category, receiver category, conditions) of Table 1."""
+def test_a_table_with_int_bids_merges_as_floats_and_compares_as_sent():
+    """Ints are legal on the wire: one that survives as a float is that float (an
+    equal table still does nothing); one that does not differs from every float of
+    ours, so its cell runs -- and Table 1 sees the float it converts to."""
+    big = 2**53 + 1  # float(big) == 2**53
+    mine = BidState(np.array([3.0, float(2**53)]), np.array([1, 1]), np.array([0.0, 0.0]))
+    known, closed = np.zeros(2, dtype=bool), np.zeros(2, dtype=bool)
+    same = BidTable(sender=0, winning_bids=(3, float(2**53)), winners=(1, 1), timestamps=(0, 1))
+    assert consensus(1, mine, same, known, closed) is None
+    assert mine.timestamps.tolist() == [0.0, 1.0] and not known.any()
+    inexact = BidTable(sender=0, winning_bids=(3.0, big), winners=(1, 0), timestamps=(2.0, 0.0))
+    assert consensus(1, mine, inexact, known, closed) is True  # a tie the sender's index wins
+    assert mine.winners.tolist() == [1, 0] and mine.winning_bids.tolist() == [3.0, float(2**53)]
+    assert mine.timestamps.tolist() == [2.0, 1.0] and known.tolist() == [True, True]
+
+
+def test_every_table1_cell_compiled_matches_the_table():
+    """Row by row: each (sender category, receiver category, conditions) of Table 1,
+    one task at a time through the compiled merge, against ``resolve``'s action."""
     receiver, sender, third, fourth = 0, 1, 2, 3
     winners = {"sender": sender, "receiver": receiver, "other": third, "none": NONE}
     for s_cat, z_k in winners.items():
@@ -722,16 +743,24 @@ def test_every_table1_cell_in_scalar_form_matches_the_table():
                     s_i = [0.0, 0.0, 1.0, 1.0]
                     mine = BidState(np.array([y_i]), np.array([z_i]), np.array(s_i))
                     msg = BidState(np.array([y_k]), np.array([z_k]), np.array(s_k))
-                    expected = resolve(
-                        np.array([receiver]),
-                        BidState(
-                            mine.winning_bids[None], mine.winners[None], mine.timestamps[None]
-                        ),
-                        sender,
-                        msg,
-                    )[0, 0]
-                    got = table1_action(receiver, sender, z_k, z_i, y_k, y_i, s_k, s_i)
-                    assert got == expected, (s_cat, r_cat, y_k, y_i, s_k)
+                    rows = BidState(
+                        mine.winning_bids[None].copy(),
+                        mine.winners[None].copy(),
+                        mine.timestamps[None].copy(),
+                    )
+                    action = resolve(np.array([receiver]), rows, sender, msg)
+                    apply_actions(rows, action, msg)
+                    table = BidTable(
+                        sender=sender, winning_bids=(y_k,), winners=(z_k,), timestamps=tuple(s_k)
+                    )
+                    none = np.zeros(1, dtype=bool)
+                    acted = consensus(receiver, mine, table, none, none.copy())
+                    cell = (s_cat, r_cat, y_k, y_i, s_k)
+                    assert (mine.winners[0], mine.winning_bids[0]) == (
+                        rows.winners[0, 0],
+                        rows.winning_bids[0, 0],
+                    ), cell
+                    assert acted == (action[0, 0] in (UPDATE, RESET)), cell
 
 
 @pytest.mark.parametrize("receive_s", [None, SimConfig().receive_s, 0.2])
