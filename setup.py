@@ -1,6 +1,6 @@
-"""Build the compiled kernel (``consensus/table1.pyx``); everything else is in pyproject.toml."""
+"""Build the compiled kernels (``consensus/*.pyx``); everything else is in pyproject.toml."""
 
 from Cython.Build import cythonize
 from setuptools import setup
 
-setup(ext_modules=cythonize(["consensus/table1.pyx"], language_level=3))
+setup(ext_modules=cythonize("consensus/*.pyx", language_level=3))

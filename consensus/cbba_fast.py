@@ -48,13 +48,6 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-try:
-    from consensus import table1
-except ImportError as exc:  # a source tree nobody installed
-    raise ImportError(
-        "consensus.table1 is not built: `python3 -m pip install -e .` compiles "
-        "consensus/table1.pyx (Cython)"
-    ) from exc
 from consensus.cbba import (
     BID_EPS,
     CONDITIONS,
@@ -66,6 +59,7 @@ from consensus.cbba import (
     BidState,
     decide,
 )
+from consensus.compiled import table1
 from consensus.fleet import Fleet
 from consensus.messages import BidTable
 from consensus.scoring import Bids

@@ -29,6 +29,7 @@ from typing import Any, TypeVar, dataclass_transform
 import numpy as np
 import numpy.typing as npt
 
+from consensus.compiled import table_check
 from consensus.errors import UsageError
 
 T = TypeVar("T")
@@ -204,6 +205,25 @@ class BidTable:
             ("timestamps", tuple(timestamps.tolist())),
         ):
             object.__setattr__(table, name, value)
+        return table
+
+    @classmethod
+    def of_fields(cls, sender: Any, winning_bids: Any, winners: Any, timestamps: Any) -> BidTable:
+        """The table of these fields (in declaration order) as a peer sent them: the
+        codec's constructor (``swarm.wire``).  Fields as our codec sends them -- float
+        bids and stamps, int winners in the roster -- are checked in one compiled pass
+        (``consensus.table_check``), the same rules as the field checks and
+        ``_check``; anything else goes through those, which accept what is legal but
+        rarer and raise ``UsageError`` naming what is not."""
+        if not table_check.valid_fields(sender, winning_bids, winners, timestamps):
+            return cls(
+                sender=sender, winning_bids=winning_bids, winners=winners, timestamps=timestamps
+            )
+        table = object.__new__(cls)
+        object.__setattr__(table, "sender", sender)
+        object.__setattr__(table, "winning_bids", winning_bids)
+        object.__setattr__(table, "winners", winners)
+        object.__setattr__(table, "timestamps", timestamps)
         return table
 
     def _check(self) -> None:

@@ -23,7 +23,7 @@ from typing import Any
 import msgpack
 
 from consensus.errors import MalformedMessage, UsageError
-from consensus.messages import KIND_OF, REGISTRY
+from consensus.messages import KIND_OF, REGISTRY, BidTable
 
 VERSION = 1
 MAX_FRAME = 1 << 20
@@ -144,6 +144,11 @@ def _unpack(data: bytes, depth: int) -> Any:
         raise MalformedMessage(f"undecodable frame: {type(exc).__name__}") from None
 
 
+_MAKERS: dict[type[Any], Any] = {BidTable: BidTable.of_fields}
+"""Classes with a constructor of their own for decoded fields, in declaration order:
+the same checks, faster (a table is most of what a robot receives)."""
+
+
 def _build(kind: Any, values: Any) -> Any:
     cls = REGISTRY.get(kind) if type(kind) is str else None
     if cls is None:
@@ -151,8 +156,9 @@ def _build(kind: Any, values: Any) -> Any:
     names = _names(cls)
     if type(values) is not tuple or len(values) != len(names):
         raise MalformedMessage(f"{kind}: expected {len(names)} fields")
+    make = _MAKERS.get(cls)
     try:
-        return cls(**dict(zip(names, values)))
+        return make(*values) if make is not None else cls(**dict(zip(names, values)))
     except MalformedMessage:
         raise
     except (UsageError, TypeError, ValueError, OverflowError, RecursionError) as exc:

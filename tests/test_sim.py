@@ -694,16 +694,16 @@ def test_compiled_table1_is_exactly_resolve_and_apply(case, data):
         assert known.tolist() == ((np.array(msg.winners) != NONE) & ~closed).tolist()
 
 
-def test_the_compiled_merge_is_built_from_the_current_source():
-    """An edited ``table1.pyx`` runs only once rebuilt: a module older than its source
-    is stale (reinstall: ``python3 -m pip install -e .``)."""
-    from consensus import table1
+def test_the_compiled_kernels_are_built_from_the_current_source():
+    """An edited ``.pyx`` runs only once rebuilt: a module older than its source is
+    stale (reinstall: ``python3 -m pip install -e .``)."""
+    from consensus.compiled import KERNELS
 
-    source = Path(table1.__file__).with_name("table1.pyx")
-    assert Path(table1.__file__).suffix != ".pyx" and source.exists()
-    assert Path(table1.__file__).stat().st_mtime >= source.stat().st_mtime, (
-        f"{table1.__file__} is older than {source}: rebuild it"
-    )
+    for kernel in KERNELS:
+        built = Path(kernel.__file__)
+        source = built.parent / (kernel.__name__.rsplit(".", 1)[1] + ".pyx")
+        assert built.suffix == ".so" and source.exists(), built
+        assert built.stat().st_mtime >= source.stat().st_mtime, f"{built} is older than {source}"
 
 
 def test_a_table_with_int_bids_merges_as_floats_and_compares_as_sent():

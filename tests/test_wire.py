@@ -774,3 +774,44 @@ def test_an_agent_reads_only_each_peers_last_table_of_a_batch() -> None:
     ]
     assert split_frames(frames) == ([frames[2], frames[3]], [frames[4], frames[5]])
     assert split_frames([]) == ([], [])
+
+
+# -- BidTable.of_fields: the codec's constructor of a received table ---------------------
+def _field_values() -> st.SearchStrategy[Any]:
+    """Fields near the rules' edges: floats (non-finite too), ints around the roster
+    and the wire's range, bools, strings; as tuples mostly, lists sometimes."""
+    number = st.one_of(
+        st.floats(allow_nan=True, allow_infinity=True),
+        st.integers(-3, 4),
+        st.sampled_from([2**63 - 1, 2**64 - 1, 2**64, -(2**63) - 1]),
+        st.booleans(),
+        st.just("1.0"),
+    )
+    row = st.lists(number, max_size=5)
+    return st.one_of(number, row.map(tuple), row.map(tuple), row)
+
+
+def _made(make: Any) -> Any:
+    try:
+        return make()
+    except UsageError:
+        return UsageError
+
+
+@FUZZ
+@given(bid_tables(), st.lists(st.tuples(st.integers(0, 3), _field_values()), max_size=3))
+def test_of_fields_accepts_and_refuses_exactly_what_the_field_checks_do(
+    msg: BidTable, spoils: list[tuple[int, Any]]
+) -> None:
+    """The compiled check (``consensus.table_check``) is a fast path, never a different
+    rule: whatever the fields, ``of_fields`` builds the table the dataclass would, or
+    refuses it as the dataclass does."""
+    fields = [msg.sender, msg.winning_bids, msg.winners, msg.timestamps]
+    for at, value in spoils:
+        fields[at] = value
+    names = ("sender", "winning_bids", "winners", "timestamps")
+    made = _made(lambda: BidTable.of_fields(*fields))
+    expected = _made(lambda: BidTable(**dict(zip(names, fields))))
+    assert made == expected
+    if made is not UsageError:
+        assert [type(getattr(made, n)) for n in names] == [type(f) for f in fields]
