@@ -37,6 +37,14 @@ behind peers' CBBA tables, most of which the agent then skips unread
 (``swarm.agent.split_frames``); reading a frame costs a few microseconds."""
 
 
+_NOBLOCK, _MORE_NOBLOCK = int(zmq.NOBLOCK), int(zmq.SNDMORE | zmq.NOBLOCK)
+_EVENTS, _POLLIN, _RCVMORE = int(zmq.EVENTS), int(zmq.POLLIN), int(zmq.RCVMORE)
+"""zmq's flags and options as plain ints.  pyzmq's are enum members: every ``|`` or
+``&`` on one builds a new enum object, and ``send_multipart``/``recv_multipart`` do
+that per part.  Measured on loopback: sending ``[id, frame]`` 4.2 -> 2.2 us, reading
+one 5.2 -> 3.5 us."""
+
+
 class Transport:
     """A robot's socket, its peers, the live link models and the drop counters."""
 
@@ -128,9 +136,11 @@ class Transport:
         if not self.poller.poll(max(0, int(timeout_s * 1000))):
             return frames
         socket = self.socket  # read while zmq says a message is ready: no Again raised
-        while len(frames) < POLL_LIMIT and socket.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+        while len(frames) < POLL_LIMIT and socket.get(_EVENTS) & _POLLIN:
             try:
-                parts = socket.recv_multipart(zmq.NOBLOCK)
+                parts = [socket.recv(_NOBLOCK)]
+                while socket.get(_RCVMORE):
+                    parts.append(socket.recv(_NOBLOCK))
             except zmq.Again:
                 break
             if len(parts) != 2:
@@ -142,7 +152,9 @@ class Transport:
 
     def _put(self, to: str, frame: bytes) -> None:
         try:
-            self.socket.send_multipart([self.routing_ids[to], frame], zmq.NOBLOCK)
+            socket = self.socket  # [routing id, frame]; once the first part is taken, all are
+            socket.send(self.routing_ids[to], _MORE_NOBLOCK)
+            socket.send(frame, _NOBLOCK)
         except zmq.ZMQError as exc:  # EHOSTUNREACH (not connected yet) or EAGAIN (HWM)
             self.counts[
                 "dropped:unroutable" if exc.errno == zmq.EHOSTUNREACH else "dropped:hwm"
