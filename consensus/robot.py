@@ -647,7 +647,7 @@ class RobotNode:
                 continue
             held = now - self.won_since[j]
             rivals = self._rivals(j)
-            if not rivals.any():
+            if not rivals.members:
                 why = "uncontested"
             else:
                 recent = self._recent_tables(now) if recent is None else recent
@@ -659,7 +659,7 @@ class RobotNode:
                 self._event("claim_proposed", task=task, why=why, won_for=round(held, 6))
                 room -= 1
 
-    def _rivals(self, j: int) -> npt.NDArray[np.bool_]:
+    def _rivals(self, j: int) -> Rivals:
         """The robots that could ever take ``j`` from us: able to do it, not suspected,
         and with a highest possible bid on it (``scoring.ceiling_bids``: its bid with
         an empty path) that beats ours.  A robot whose best bid cannot beat ours never
@@ -687,7 +687,7 @@ class RobotNode:
     def _acknowledged(
         self,
         j: int,
-        rivals: npt.NDArray[np.bool_],
+        rivals: Rivals,
         recent: Heard,
     ) -> bool:
         """Since this robot won ``j``: its own table holds news of every rival
@@ -697,10 +697,11 @@ class RobotNode:
         received after the win (they have seen the bid).  Nobody heard at all: not
         acknowledged."""
         since = self.won_since[j]
-        if np.any(rivals & (self.cbba.state.timestamps < since)):
+        if (rivals.mask & (self.cbba.state.timestamps < since)).any():
             return False
+        me, members = self.index, rivals.members
         return bool(recent) and all(
-            w[j] == self.index and at >= since for k, w, at in recent if rivals[k]
+            w[j] == me and at >= since for k, w, at in recent if k in members
         )
 
     def _lease_duties(self, now: float) -> None:
@@ -833,18 +834,27 @@ class _Collector:
     events: list[dict[str, Any]] = field(default_factory=list)
 
 
+@dataclass(frozen=True)
+class Rivals:
+    """``RobotNode._rivals`` of one task: as a mask over the robots (read-only) and as
+    the set of their indices -- claim duties test both after every table."""
+
+    mask: npt.NDArray[np.bool_]
+    members: frozenset[int]
+
+
 class _RivalMemo:
     """``RobotNode._rivals`` per task, kept while its inputs are those it was computed
     from: our winning bid on the task, the suspects (bit for bit) and the fleet's
-    version (``Fleet.version``).  The arrays handed out are read-only."""
+    version (``Fleet.version``).  The masks handed out are read-only."""
 
     def __init__(self) -> None:
         self.version: FleetVersion | None = None
-        self.rivals: dict[int, tuple[float, bytes, npt.NDArray[np.bool_]]] = {}
+        self.rivals: dict[int, tuple[float, bytes, Rivals]] = {}
 
     def get(
         self, fleet: Fleet, j: int, bid: float, suspected: npt.NDArray[np.bool_]
-    ) -> npt.NDArray[np.bool_] | None:
+    ) -> Rivals | None:
         version = fleet.version
         if version != self.version:
             self.version, self.rivals = version, {}
@@ -855,9 +865,10 @@ class _RivalMemo:
         return hit[2]
 
     def put(
-        self, j: int, bid: float, suspected: npt.NDArray[np.bool_], rivals: npt.NDArray[np.bool_]
-    ) -> npt.NDArray[np.bool_]:
-        rivals.flags.writeable = False
+        self, j: int, bid: float, suspected: npt.NDArray[np.bool_], mask: npt.NDArray[np.bool_]
+    ) -> Rivals:
+        mask.flags.writeable = False
+        rivals = Rivals(mask, frozenset(mask.nonzero()[0].tolist()))
         self.rivals[j] = (bid, suspected.tobytes(), rivals)
         return rivals
 

@@ -413,13 +413,15 @@ def test_remembered_rivals_follow_the_bid_the_suspects_and_the_fleet():
     bids, suspected = node.cbba.state.winning_bids, node.cbba.suspected
 
     def rivals() -> list[bool]:
-        return node._rivals(0).tolist()
+        found = node._rivals(0)
+        assert found.members == set(found.mask.nonzero()[0].tolist())
+        return found.mask.tolist()
 
     bids[0] = 1000.0
     assert rivals() == [False, False]
     bids[0] = 1.0
     assert rivals() == [False, True]
-    assert not node._rivals(0).flags.writeable  # handed out, so nobody may edit it
+    assert not node._rivals(0).mask.flags.writeable  # handed out, so nobody may edit it
     suspected[1] = True
     assert rivals() == [False, False]
     suspected[1] = False
