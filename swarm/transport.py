@@ -38,11 +38,11 @@ behind peers' CBBA tables, most of which the agent then skips unread
 
 
 _NOBLOCK, _MORE_NOBLOCK = int(zmq.NOBLOCK), int(zmq.SNDMORE | zmq.NOBLOCK)
-_EVENTS, _POLLIN, _RCVMORE = int(zmq.EVENTS), int(zmq.POLLIN), int(zmq.RCVMORE)
-"""zmq's flags and options as plain ints.  pyzmq's are enum members: every ``|`` or
-``&`` on one builds a new enum object, and ``send_multipart``/``recv_multipart`` do
-that per part.  Measured on loopback: sending ``[id, frame]`` 4.2 -> 2.2 us, reading
-one 5.2 -> 3.5 us."""
+"""zmq's flags as plain ints.  pyzmq's are enum members: every ``|`` or ``&`` on one
+builds a new enum object, and ``send_multipart``/``recv_multipart`` do that per part
+(so does every ``getsockopt``, to look up the option's type).  Measured on loopback:
+sending ``[id, frame]`` 4.2 -> 2.2 us; reading one 5.2 -> 1.9 us, parts read as
+frames until ``Frame.more`` is false and the queue until ``Again``."""
 
 
 class Transport:
@@ -135,12 +135,14 @@ class Transport:
         frames: list[tuple[str, bytes]] = []
         if not self.poller.poll(max(0, int(timeout_s * 1000))):
             return frames
-        socket = self.socket  # read while zmq says a message is ready: no Again raised
-        while len(frames) < POLL_LIMIT and socket.get(_EVENTS) & _POLLIN:
-            try:
-                parts = [socket.recv(_NOBLOCK)]
-                while socket.get(_RCVMORE):
-                    parts.append(socket.recv(_NOBLOCK))
+        socket = self.socket
+        while len(frames) < POLL_LIMIT:
+            try:  # read until nothing is queued; a message is read whole (Frame.more)
+                part = socket.recv(_NOBLOCK, copy=False)
+                parts = [part.bytes]
+                while part.more:
+                    part = socket.recv(_NOBLOCK, copy=False)
+                    parts.append(part.bytes)
             except zmq.Again:
                 break
             if len(parts) != 2:
