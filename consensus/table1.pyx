@@ -24,7 +24,10 @@ bit, or -0.0 against 0.0): no cell ran, only the stamps merged, nothing became
 known.  Else 1 if a cell updated or reset, 0 if every cell left (or none differed).
 Returns -2, having changed nothing, when a bid or a stamp is not a Python float
 and ``floats_only`` is set: an int (legal on the wire) may not survive conversion
-exactly, and the caller compares such a table as sent first.
+exactly, and the caller compares such a table as sent first.  Sizes that
+disagree (arrays, table, roster) or a winner outside the roster raise
+ValueError before anything is read out of bounds: the codec and ``_merge``
+refuse such tables first, so this guards the kernel, not the protocol.
 """
 
 from libc.math cimport fabs
@@ -75,6 +78,16 @@ def merge(
     cdef long long z_k, z_i
     cdef double y_k, y_i, s_im, s_km
     cdef int s_cat, r_cat, cell_bits, action
+    if not (
+        winners.shape[0] == bids.shape[0] == known.shape[0] == closed.shape[0] == n_tasks
+        and len(msg_bids) == n_tasks
+        and stamps.shape[0] == n_robots
+        and effect.shape[0] == 20
+        and effect.shape[1] == 16
+        and 0 <= sender < n_robots
+        and 0 <= receiver < n_robots
+    ):  # the loops below read without bounds checks
+        raise ValueError("table1.merge: the arrays, the table and the roster disagree")
     if floats_only:
         for j in range(n_tasks):
             if type(msg_bids[j]) is not float:
@@ -95,6 +108,8 @@ def merge(
         z_i, y_i = winners[j], bids[j]
         if z_k == z_i and bits_of(y_k) == bits_of(y_i):
             continue  # every Table 1 cell is a no-op here
+        if not (-1 <= z_k < n_robots and -1 <= z_i < n_robots):
+            raise ValueError("table1.merge: a winner outside the roster")
         s_cat = category(z_k, sender, receiver, 3)
         r_cat = category(z_i, receiver, sender, 4)
         if r_cat == 2 and s_cat == 2 and z_i != z_k:

@@ -968,3 +968,23 @@ def test_link_uniform_blocks_give_the_scalar_stream(configs):
             fates[c].append(link.send(b"frame-%d" % n, n * 0.01, 0.3 if n % 7 == 0 else 0.0))
     assert fates[0] == fates[1]
     assert blocked._uniforms, "the twin under test must really draw in blocks"
+
+
+def test_the_compiled_merge_refuses_sizes_or_winners_it_cannot_index():
+    """The kernel reads without bounds checks, so it checks what it will index first."""
+    mine = BidState(np.zeros(2), np.array([-1, -1]), np.zeros(2))
+    flags = np.zeros(2, dtype=bool)
+    good = BidTable(sender=1, winning_bids=(1.0, 0.0), winners=(1, -1), timestamps=(0.0, 1.0))
+    for bad in (
+        dataclasses.replace(good, winning_bids=(1.0,), winners=(1,)),  # fewer tasks
+        dataclasses.replace(good, timestamps=(0.0, 1.0, 2.0)),  # another roster
+    ):
+        with pytest.raises(ValueError, match="disagree"):
+            consensus(0, mine, bad, flags, flags.copy())
+    forged = object.__new__(BidTable)  # past the field checks, as no peer can get
+    for name, value in (("sender", 1), ("winning_bids", (1.0, 0.0)), ("winners", (5, -1))):
+        object.__setattr__(forged, name, value)
+    object.__setattr__(forged, "timestamps", (0.0, 1.0))
+    with pytest.raises(ValueError, match="outside the roster"):
+        consensus(0, mine, forged, flags, flags.copy())
+    assert mine.winners.tolist() == [-1, -1] and consensus(0, mine, good, flags, flags) is True
