@@ -150,6 +150,15 @@ class RaftNode(NodeState):
             self._start_election()
         return self._ready()
 
+    def notify_commit(self, peer: str) -> Ready:
+        """Leader: tell ``peer`` the commit index at once, even with an append in flight
+        (``Tracker.commit_notice``) -- for a peer waiting on an entry just committed."""
+        if self._role == LEADER:
+            msg = self._state.progress.commit_notice(peer, self._log, self._term, self._commit)
+            if msg is not None:
+                self._send(peer, msg)
+        return self._ready()
+
     def propose(self, command: bytes) -> Ready:
         """Append an application command; raises NotLeader (with the leader hint) elsewhere."""
         return self.propose_batch((command,))

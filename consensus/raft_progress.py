@@ -25,7 +25,10 @@ which sends the peer back to probe from ``match + 1``; a rejection at or below
 
 Learners always probe: one append at a time, so entries proposed while one is
 unacknowledged wait and leave together with the answer, and a new commit
-reaches a learner with its acknowledgement's reply.  The split is where the
+reaches a learner with its acknowledgement's reply -- unless the leader asks
+for a ``commit_notice``, an empty append from the one in flight that tells the
+commit at once and holds nothing (``RaftNode.notify_commit``: the ledger asks
+it for a robot whose claim just committed, the one robot waiting on it).  The split is where the
 time goes: a commit waits for a quorum of voters, so a voter's round trip
 spent waiting on an earlier append delays every claim behind it, while
 learners never count and, being most of a large fleet, would multiply the
@@ -176,6 +179,29 @@ class Tracker:
             if pr.replicating:
                 pr.next = last + 1
         return msg
+
+    def commit_notice(
+        self, peer: str, log: RaftLog, term: int, commit: int
+    ) -> AppendEntries | None:
+        """An empty append that tells ``peer`` the commit index now, if it has not been
+        told: from the last append in flight (the peer has most likely stored it; if
+        not, it refuses and the refusal is stale), else from ``next``.  It carries no
+        entries, so it puts nothing in flight."""
+        pr = self.peers.get(peer)
+        if pr is None or pr.sent_commit >= commit:
+            return None
+        prev = pr.inflight[-1] if pr.inflight else pr.next - 1
+        prev_term = log.term_at(prev)
+        if prev_term is None:
+            return None
+        pr.sent_commit = commit
+        return AppendEntries(
+            term=term,
+            prev_log_index=prev,
+            prev_log_term=prev_term,
+            entries=(),
+            leader_commit=commit,
+        )
 
     def _match(self, peer: str) -> int:
         pr = self.peers.get(peer)

@@ -224,6 +224,8 @@ class RobotNode:
         self.renew_seen: dict[str, float] = {}
         self.won_since: dict[int, float] = {}
         self.rival_memo = _RivalMemo()
+        self.claimants: list[str] = []
+        """Leader: robots whose claims this Ready committed, to be told at once."""
         self.peer_tables: dict[int, tuple[tuple[int, ...], float, float]] = {}
         """Per peer: winners of its newest table, its own stamp, and our local receipt time."""
         self.work: Work | None = None
@@ -518,6 +520,9 @@ class RobotNode:
             self.applied.append(entry)
             if entry.kind == "command":
                 self._apply(entry, now)
+        waiting, self.claimants = self.claimants, []
+        for robot in waiting:
+            self._ready(self.raft.notify_commit(robot), now)
 
     # -- applying committed commands ----------------------------------------------
     def _apply(self, entry: Entry, now: float) -> None:
@@ -565,6 +570,8 @@ class RobotNode:
     def _applied_claim(self, command: Claim, verdict: Applied, now: float) -> None:
         if command.robot == self.id:
             self._settled(f"claim:{command.task}", now)
+        elif self.raft.role == "leader":
+            self.claimants.append(command.robot)
         if verdict.accepted:
             if command.robot == self.id:
                 self._event("claim_committed", task=command.task, token=verdict.token)

@@ -718,6 +718,27 @@ def test_a_learner_keeps_one_append_in_flight_and_hears_a_commit_with_its_answer
     assert appends(ack(n, "4", 2), "4") == [(2, [3], 3)]
 
 
+def test_a_commit_notice_reaches_a_learner_with_an_append_in_flight_and_holds_nothing() -> None:
+    """``notify_commit``: the learner "4" acknowledged entry 2 and has entry 3 in flight
+    when 2 commits; the notice carries the commit from the append in flight at once,
+    with no entries (nothing more in flight), and is sent once per commit index."""
+    n = win(node(learners=["4"], max_inflight=4))
+    for peer in ("2", "3", "4"):
+        ack(n, peer, 1)
+    n.propose(b"x")  # 2 goes to everyone
+    ack(n, "4", 2)
+    n.propose(b"y")  # 3 goes to everyone: "4" has it in flight
+    ack(n, "2", 2)
+    assert n.commit_index == 2
+    assert appends(n.notify_commit("4"), "4") == [(3, [], 2)]
+    assert appends(n.notify_commit("4"), "4") == []  # told already
+    assert appends(n.propose(b"z"), "4") == []  # 3 is still in flight: 4 waits
+    assert appends(ack(n, "4", 3), "4") == [(3, [4], 2)]
+    assert sent(n.notify_commit("9"), AppendEntries) == []  # not a peer
+    follower = node()
+    assert sent(follower.notify_commit("2"), AppendEntries) == []  # not the leader
+
+
 def nack(n: RaftNode, peer: str, rejected: int) -> Ready:
     """``peer`` refuses the append whose prev_log_index was ``rejected``: it holds the
     leader's log up to index 1 only."""

@@ -17,7 +17,8 @@ import pytest
 from consensus.async_cbba import Output
 from consensus.errors import UsageError
 from consensus.fleet import BATTERY_FLOOR, SLOT_PREFIX, Fleet, Robot, Task, with_slots
-from consensus.ledger_commands import AddTask, Expire, Renew, Renewals, TaskSpec
+from consensus.ledger_commands import AddTask, Claim, Expire, Renew, Renewals, TaskSpec
+from consensus.raft_messages import AppendEntries
 from consensus.robot import RESUME_PERCENT, Forward, RobotNode
 from swarm import wire
 
@@ -72,17 +73,18 @@ def test_a_low_battery_clears_the_capability_row_until_charged():
 class Swarm:
     """RobotNodes over a lossless network: every send is delivered at once."""
 
-    def __init__(self, fleet_of, n: int) -> None:
+    def __init__(self, fleet_of, n: int, learners: int = 0) -> None:
         self.fleets = [fleet_of() for _ in range(n)]
         ids = tuple(r.id for r in self.fleets[0].robots)
+        voters, followers = ids[: len(ids) - learners], ids[len(ids) - learners :]
         self.nodes = [
             RobotNode(
                 self.fleets[i],
                 i,
                 2,
                 0.0,
-                voters=ids,
-                learners=(),
+                voters=voters,
+                learners=followers,
                 rng=np.random.default_rng(i),
                 encode=wire.encode,
                 decode=wire.decode,
@@ -443,3 +445,35 @@ def test_a_fleet_version_changes_exactly_when_an_array_may_have():
     assert after_battery != first
     fleet.install(task("t1", 2.0))
     assert fleet.version != after_battery and fleet.version == fleet.version
+
+
+def test_the_leader_tells_a_claimer_its_claim_committed_at_once():
+    """A learner's claim commits while the learner still has an append in flight (here:
+    one it never got): the leader tells it the commit at once, in an empty append from
+    the append in flight (``RaftNode.notify_commit``), rather than with the answer to
+    that append -- a hop or more later in a busy burst."""
+
+    def fleet() -> Fleet:
+        robots = tuple(robot(f"r{k}", 10.0 * k) for k in range(4))
+        return Fleet(robots, (task("t0", 30.0),))  # in the catalogue, not yet arrived
+
+    swarm = Swarm(fleet, 4, learners=1)
+    swarm.run(3.0)
+    leader = next(n for n in swarm.nodes if n.raft.role == "leader")
+    assert leader.ledger.task_status("t0") == "open" and swarm.nodes[3].raft.role != "leader"
+    swarm.unreachable = {"r3"}  # r3's appends stay in flight from now on
+    told: list[AppendEntries] = []
+    step = leader.on_message
+
+    def recording(msg: object, now: float, sender: str = "") -> Output:
+        out = step(msg, now, sender)
+        told.extend(m for to, m in out.sends if to == "r3" and isinstance(m, AppendEntries))
+        return out
+
+    leader.on_message = recording  # type: ignore[method-assign]
+    claim = Claim(task="t0", robot="r3", bid=1.0, at=swarm.now)
+    swarm.perform(leader, leader.on_message(Forward(command=wire.encode(claim)), swarm.now, "r3"))
+    assert leader.ledger.claims_of("r3") and leader.raft.commit_index > 0
+    notices = [m for m in told if not m.entries]
+    assert [m.leader_commit for m in notices] == [leader.raft.commit_index]
+    assert notices[0].prev_log_index == max(e.index for m in told for e in m.entries)
