@@ -64,7 +64,7 @@ when it read it): Table 1 and release per table, in order, as
 
 Cost: the handlers take exact fast paths -- the same result as the plain
 algorithm, for less work.  ``consensus.cbba_fast`` describes them all and
-holds Table 1 on differing cells, the message arrays and the memoised bids;
+holds Table 1 on differing cells (compiled, ``consensus.table1``) and the memoised bids;
 the skipped rebuilds (``_after_change``, ``_nothing_to_add``) are here, and so
 is the quiet tick: with ``sole_writer`` (nothing but these handlers writes the
 tables -- the simulator's plain CBBA robots, not ``RobotNode``'s) a tick that

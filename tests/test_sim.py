@@ -548,7 +548,7 @@ def test_pause_and_crash_account_for_every_message(kind, receive_s):
 # -- the fast paths of the simulator's core give exactly the plain algorithm ---------
 class PlainBidder(AsyncBidder):
     """Asynchronous CBBA as first written, without the fast paths of
-    ``consensus.async_cbba`` (sparse Table 1, per-message arrays, the memo of
+    ``consensus.async_cbba`` (sparse, compiled Table 1, the memo of
     ``release_outbid`` + ``build_bundle``, memoised bids): ``Bidder.receive`` on
     every fresh table, a full rebuild after every handler."""
 
