@@ -10,7 +10,10 @@ classes up there, so ``swarm.wire`` never needs to know them), and gives it a
 annotations: ``str``, ``int``, ``float``, ``bool``, ``bytes``, ``X | None``,
 ``tuple[X, ...]`` and other registered message classes.  A class may define
 ``_check(self)`` for rules beyond types (lengths that must match, ranges); it
-runs after the type check.
+runs after the type check.  A class may also define a classmethod
+``of_fields(*values)``, the codec's constructor from decoded fields (``MAKERS``):
+it must accept and refuse exactly what the checks do, only faster (``BidTable``'s,
+most of what a robot receives, checks its fields in one compiled pass).
 
 Invariant: a message object that exists is well formed.  Construction with bad
 fields raises ``UsageError`` (our own code built it wrong); the codec turns
@@ -39,6 +42,10 @@ REGISTRY: dict[str, type[Any]] = {}
 
 KIND_OF: dict[type[Any], str] = {}
 """message class -> kind."""
+
+MAKERS: dict[type[Any], Callable[..., Any]] = {}
+"""message class -> its own constructor of decoded fields in declaration order, for
+the classes that define one (a classmethod ``of_fields``: the same checks, faster)."""
 
 
 @dataclass_transform(frozen_default=True, kw_only_default=True)
@@ -69,6 +76,8 @@ def message(kind: str) -> Callable[[type[T]], type[T]]:
         made = dataclasses.dataclass(frozen=True, slots=True, kw_only=True)(cls)
         REGISTRY[kind] = made
         KIND_OF[made] = kind
+        if "of_fields" in cls.__dict__:
+            MAKERS[made] = made.of_fields  # type: ignore[attr-defined]
         return made
 
     return register

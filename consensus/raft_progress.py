@@ -28,11 +28,11 @@ unacknowledged wait and leave together with the answer, and a new commit
 reaches a learner with its acknowledgement's reply -- unless the leader asks
 for a ``commit_notice``, an empty append from the one in flight that tells the
 commit at once and holds nothing (``RaftNode.notify_commit``: the ledger asks
-it for a robot whose claim just committed, the one robot waiting on it).  The split is where the
-time goes: a commit waits for a quorum of voters, so a voter's round trip
-spent waiting on an earlier append delays every claim behind it, while
-learners never count and, being most of a large fleet, would multiply the
-leader's sends (measured: pipelining every peer doubled a 20-robot batch's
+for one for each robot whose claim just committed, the one robot waiting on
+it).  The split is where the time goes: a commit waits for a quorum of voters,
+so a voter's round trip spent waiting on an earlier append delays every claim
+behind it, while learners never count and, being most of a large fleet, would
+multiply the leader's sends (measured: pipelining every peer doubled a 20-robot batch's
 appends, and on two shared cores made its claims slower, not faster).
 
 In probe, a heartbeat resends the unacknowledged append, though only every

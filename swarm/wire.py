@@ -23,7 +23,7 @@ from typing import Any
 import msgpack
 
 from consensus.errors import MalformedMessage, UsageError
-from consensus.messages import KIND_OF, REGISTRY, BidTable
+from consensus.messages import KIND_OF, MAKERS, REGISTRY
 
 VERSION = 1
 MAX_FRAME = 1 << 20
@@ -144,11 +144,6 @@ def _unpack(data: bytes, depth: int) -> Any:
         raise MalformedMessage(f"undecodable frame: {type(exc).__name__}") from None
 
 
-_MAKERS: dict[type[Any], Any] = {BidTable: BidTable.of_fields}
-"""Classes with a constructor of their own for decoded fields, in declaration order:
-the same checks, faster (a table is most of what a robot receives)."""
-
-
 def _build(kind: Any, values: Any) -> Any:
     cls = REGISTRY.get(kind) if type(kind) is str else None
     if cls is None:
@@ -156,7 +151,7 @@ def _build(kind: Any, values: Any) -> Any:
     names = _names(cls)
     if type(values) is not tuple or len(values) != len(names):
         raise MalformedMessage(f"{kind}: expected {len(names)} fields")
-    make = _MAKERS.get(cls)
+    make = MAKERS.get(cls)  # a class's own constructor of decoded fields, if it has one
     try:
         return make(*values) if make is not None else cls(**dict(zip(names, values)))
     except MalformedMessage:
