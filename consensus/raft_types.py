@@ -18,12 +18,11 @@ single server (``replace_voter``: add now, remove ``retiring`` in a later step).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 from consensus.errors import UsageError
-from consensus.raft_messages import AppendEntries, Entry, Membership, RaftMessage, Snapshot
+from consensus.raft_messages import Entry, Membership, RaftMessage, Snapshot
 
 
 @dataclass(frozen=True)
@@ -141,11 +140,7 @@ class Ready:
        run whose first index may be <= the last stored index (a new leader
        overwrote a conflicting suffix, §5.3): delete every stored entry with
        index >= ``entries[0].index``, then append.
-    2. Send ``messages`` (each ``Send.to`` a peer id).  A leader's
-       ``AppendEntries`` may leave before step 1 (Raft thesis §10.2.1;
-       ``split_early_sends`` says which): the leader counts its own log towards
-       the commit quorum, so this holds only while the caller handles no
-       further input before step 1 is done.
+    2. Send ``messages`` (each ``Send.to`` a peer id).
     3. Apply: load ``snapshot.data`` into the state machine if set, then
        apply ``committed`` in index order, skipping entries whose ``kind`` is
        not ``"command"`` (no-ops and configuration entries).
@@ -164,30 +159,6 @@ class Ready:
     committed: tuple[Entry, ...] = ()
     snapshot: Snapshot | None = None
     effects: tuple[Effect, ...] = ()
-
-
-def split_early_sends(
-    readies: Sequence[Ready], sends: Sequence[tuple[str, Any]]
-) -> tuple[list[tuple[str, Any]], list[tuple[str, Any]]]:
-    """``(to, message)`` sends split into those that may leave before ``readies`` are
-    durable (Raft thesis §10.2.1: a leader's appends, so that the followers write
-    while it does) and the rest, each in order.
-
-    An ``AppendEntries`` may go early unless its ``leader_commit`` reaches an entry
-    the readies have still to persist: a leader that is a quorum alone commits an
-    entry the moment it appends it, and a follower told so would apply what a crash
-    may yet lose.  The caller must handle no further input before the readies are
-    durable (``Ready``, step 2); snapshots keep every message back."""
-    if any(ready.snapshot is not None for ready in readies):
-        return [], list(sends)
-    first = min((ready.entries[0].index for ready in readies if ready.entries), default=None)
-    early: list[tuple[str, Any]] = []
-    late: list[tuple[str, Any]] = []
-    for send in sends:
-        msg = send[1]
-        ok = isinstance(msg, AppendEntries) and (first is None or msg.leader_commit < first)
-        (early if ok else late).append(send)
-    return early, late
 
 
 def _require(ok: bool, change: MembershipChange, why: str) -> None:

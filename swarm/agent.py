@@ -8,8 +8,7 @@ ROUTER socket on a free loopback port, publishes the endpoint as
 ``DIR/endpoints/r3`` and waits (bounded) for every peer's, then runs the same
 ``consensus.robot.RobotNode`` the simulator runs.  Its write-ahead log lives in
 ``DIR/wal/r3`` (``swarm.wal``): every Raft ``Ready`` is fsynced before its
-messages are sent (a leader's appends excepted: ``Agent.perform_all``), and a
-restarted agent replays it.
+messages are sent, and a restarted agent replays it.
 
 The loop: wait for a frame or the next tick (``TICK_S``), whichever is first;
 ``wire.decode`` each frame -- a malformed, oversized, unknown-kind or
@@ -57,7 +56,6 @@ from consensus.async_cbba import AsyncConfig, Output, destination
 from consensus.errors import PeerError
 from consensus.fleet import Fleet, Task, with_slots
 from consensus.messages import KIND_OF, BidTable
-from consensus.raft_types import split_early_sends
 from consensus.robot import NodeConfig, RobotNode
 from netsim.sim import default_voters
 from netsim.topology import RepairRotation, holdoff_for, is_full_mesh
@@ -354,33 +352,20 @@ class Agent:
 
     def perform_all(self, outs: list[Output | None]) -> None:
         """The outputs of one batch of frames, in order: every Raft Ready made durable
-        with one fsync (etcd's batching of Readys) before any message leaves but a
-        leader's ``AppendEntries``; then events, unicasts, and the last CBBA table
-        only -- a robot's table is its whole state, so a later one carries everything
-        an earlier one did.
-
-        The leader's appends leave before its own fsync (``split_early_sends``, Raft
-        thesis §10.2.1, as etcd's server does): the followers write while the leader
-        does.  The leader counts its own log towards a commit quorum; this loop is
-        single-threaded, so no acknowledgement of those entries is handled before
-        ``save_all`` returns and none commits before the leader holds it durably.
-        Under load an fsync also costs a process its turn on the CPU (``bench
-        live``, 20 robots: ~10-15 ms of wall time each), which the followers' copies
-        no longer wait for.  A table
+        with one fsync before any message leaves (etcd's batching of Readys); then
+        events, unicasts, and the last CBBA table only -- a robot's table is its
+        whole state, so a later one carries everything an earlier one did.  A table
         that is only a periodic rebroadcast goes to ``REPAIR_FANOUT`` neighbours, and one
         that is relayed news alone to them and the robots it newly names
         (``AsyncConfig.narrow_relays``)."""
         done = [out for out in outs if out is not None]
         readies = [ready for out in done for ready in out.persist]
-        sends = [send for out in done for send in out.sends]
         if readies:
-            early, sends = split_early_sends(readies, sends)
-            self.transport.send_all((to, wire.encode(msg)) for to, msg in early)
             self.wal.save_all(readies)
         for out in done:
             for event in out.events:
                 self.record(event.pop("event"), **event)
-        self.transport.send_all((to, wire.encode(msg)) for to, msg in sends)
+            self.transport.send_all((to, wire.encode(msg)) for to, msg in out.sends)
         broadcasts = [out for out in done if out.broadcast is not None]
         if not broadcasts:
             return

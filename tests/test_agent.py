@@ -14,8 +14,6 @@ from consensus.fleet import Task
 from consensus.ledger import Ledger
 from consensus.ledger_commands import AddTask, TaskSpec
 from consensus.messages import BidTable
-from consensus.raft_messages import AppendEntries, Entry, VoteResponse
-from consensus.raft_types import Ready
 from consensus.robot import EStop
 from netsim.topology import RepairRotation
 from swarm import wire
@@ -104,31 +102,6 @@ def test_a_narrowed_change_goes_to_the_robots_it_names_and_the_rotation():
     transport.sent.clear()
     agent.perform_all([Output(broadcast=table, repair=True)])
     assert len(transport.sent) == 2, "a repair: the rotation's two"
-
-
-def test_a_leaders_appends_leave_before_its_fsync_and_everything_else_after() -> None:
-    """``perform_all`` with ``raft_types.split_early_sends``: the followers write while
-    the leader does; a vote (a promise of durable state) waits for the fsync."""
-    agent, transport, _ = sending_agent(2, 2)
-    entry = Entry(term=1, index=2, command=b"x")
-    append = AppendEntries(
-        term=1, prev_log_index=1, prev_log_term=1, entries=(entry,), leader_commit=1
-    )
-    vote = VoteResponse(term=1, granted=False, pre_vote=False)
-    saved: list[list[str]] = []
-
-    class Wal:
-        def save_all(self, readies: Any) -> None:
-            saved.append([type(wire.decode(frame)).__name__ for _, frame in transport.sent])
-
-    agent.wal = Wal()
-    ready = Ready(entries=(entry,))
-    agent.perform_all(
-        [Output(persist=(ready,), sends=(("r1", append), ("r2", vote), ("r2", append)))]
-    )
-    assert saved == [["AppendEntries", "AppendEntries"]], "appends out, the vote not yet"
-    assert [to for to, _ in transport.sent] == ["r1", "r2", "r2"]
-    assert isinstance(wire.decode(transport.sent[-1][1]), VoteResponse)
 
 
 def job(tid: str, arrival: float) -> Task:

@@ -37,7 +37,6 @@ from consensus.raft_messages import (
     VoteResponse,
     encode_membership,
 )
-from consensus.raft_types import split_early_sends
 from tests.raft_harness import Cluster
 
 THREE = ("1", "2", "3")
@@ -865,37 +864,6 @@ def test_ready_reports_state_entries_and_commits_exactly_once() -> None:
     ]
     again = n.tick()
     assert again.entries == () and again.committed == () and again.hard_state is None
-
-
-def test_a_leaders_appends_may_leave_before_its_entries_are_durable() -> None:
-    """Thesis §10.2.1: the leader writes its entries while the followers write theirs.
-    Its appends may go before the Ready is durable, everything else after."""
-    n = win(node())
-    ack(n, "2", 1)
-    ack(n, "3", 1)
-    ready = n.propose(b"x")
-    sends = [(s.to, s.msg) for s in ready.messages]
-    vote = ("3", VoteResponse(term=1, granted=False, pre_vote=False))
-    early, late = split_early_sends([ready], [*sends, vote])
-    assert early == sends and len(early) == 2, "both appends of entry 2, committed up to 1"
-    assert late == [vote], "a vote promises durable state: never before the fsync"
-
-
-def test_an_append_announcing_an_undurable_entry_committed_waits() -> None:
-    """A leader that is a quorum alone commits the moment it appends: an append that
-    tells a learner so must wait for the leader's own fsync, or a crash before it
-    would lose an entry the learner has applied."""
-    n = win(node(voters=["1"], learners=["2"]))
-    n.step("2", AppendResponse(term=n.term, success=True, match_index=1))
-    ready = n.propose(b"x")
-    sends = [(s.to, s.msg) for s in ready.messages]
-    ((to, append),) = sends
-    assert isinstance(append, AppendEntries) and append.leader_commit == ready.entries[0].index
-    assert split_early_sends([ready], sends) == ([], sends)
-    assert split_early_sends([Ready()], sends) == (sends, []), "nothing left to persist"
-    members = Membership(voters=("1",), learners=("2",))
-    snapshot = Ready(snapshot=Snapshot(index=1, term=1, membership=members, data=b""))
-    assert split_early_sends([snapshot], sends) == ([], sends), "a snapshot keeps all back"
 
 
 def test_propose_on_a_follower_raises_not_leader_with_the_hint() -> None:
