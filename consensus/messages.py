@@ -206,15 +206,12 @@ class BidTable:
         _check_roster(sender, len(winning_bids), len(winners), len(timestamps))
         if winners.size:
             _check_winners(int(winners.min()), int(winners.max()), len(timestamps))
-        table = object.__new__(cls)
-        for name, value in (
-            ("sender", sender),
-            ("winning_bids", tuple(winning_bids.tolist())),
-            ("winners", tuple(winners.tolist())),
-            ("timestamps", tuple(timestamps.tolist())),
-        ):
-            object.__setattr__(table, name, value)
-        return table
+        return cls._checked(
+            sender,
+            tuple(winning_bids.tolist()),
+            tuple(winners.tolist()),
+            tuple(timestamps.tolist()),
+        )
 
     @classmethod
     def of_fields(cls, sender: Any, winning_bids: Any, winners: Any, timestamps: Any) -> BidTable:
@@ -228,6 +225,18 @@ class BidTable:
             return cls(
                 sender=sender, winning_bids=winning_bids, winners=winners, timestamps=timestamps
             )
+        return cls._checked(sender, winning_bids, winners, timestamps)
+
+    @classmethod
+    def _checked(
+        cls,
+        sender: int,
+        winning_bids: tuple[float, ...],
+        winners: tuple[int, ...],
+        timestamps: tuple[float, ...],
+    ) -> BidTable:
+        """The table of fields its caller has checked by the same rules (``of_arrays``,
+        ``of_fields``): built without running the checks again."""
         table = object.__new__(cls)
         object.__setattr__(table, "sender", sender)
         object.__setattr__(table, "winning_bids", winning_bids)
