@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from consensus.errors import UsageError
@@ -53,6 +53,13 @@ PLANTED_BUG_BUDGET = {"commit_without_quorum": 40, "skip_vote_term_check": 40}
 """Each planted bug must be caught within this many seeds (0, 1, ...).  Measured over
 seeds 0-99: commit_without_quorum is caught in 74 (first: seed 0), always as a state
 machine safety violation; skip_vote_term_check in 19 (first: seed 8), as election safety."""
+
+MAX_ENTRIES = 4
+"""Entries per append: small, so that replication takes many batched appends."""
+
+CALM_ROUNDS = 200
+"""Rounds a healed cluster gets to elect a leader and converge, besides catching up
+(``calm_rounds``)."""
 
 EXPECTED_VIOLATION = {
     "commit_without_quorum": {"leader completeness", "state machine safety"},
@@ -86,7 +93,7 @@ def make_cluster(schedule: Schedule) -> Cluster:
         election_ticks=4,
         pre_vote=schedule.pre_vote,
         check_quorum=schedule.check_quorum,
-        max_entries_per_msg=4,
+        max_entries_per_msg=MAX_ENTRIES,
         snapshot_threshold=schedule.snapshot_threshold,
         planted_bugs=schedule.bugs,
     )
@@ -194,12 +201,14 @@ def fault(cluster: Cluster, rng: np.random.Generator) -> None:
         cluster.start(down[int(rng.integers(len(down)))])
 
 
-def calm(cluster: Cluster, checker: RaftChecker, required: bool = True, rounds: int = 200) -> None:
-    """After the last fault heals, the cluster must elect a leader and converge (liveness)."""
+def calm(cluster: Cluster, checker: RaftChecker, required: bool = True) -> None:
+    """After the last fault heals, the cluster must elect a leader and converge (liveness)
+    within ``calm_rounds``."""
     cluster.heal()
     for node_id in cluster.ids:
         if not cluster.up(node_id):
             cluster.start(node_id)
+    rounds = calm_rounds(cluster)
     for _ in range(rounds):
         cluster.tick_all()
         cluster.deliver_round()
@@ -208,6 +217,16 @@ def calm(cluster: Cluster, checker: RaftChecker, required: bool = True, rounds: 
             return
     if required:
         raise AssertionError(f"no convergence {rounds} rounds after healing: {status(cluster)}")
+
+
+def calm_rounds(cluster: Cluster) -> int:
+    """``CALM_ROUNDS``, plus two rounds (one round trip) for every ``MAX_ENTRIES`` entries
+    of the longest log: a learner is sent one append at a time (``consensus.raft_progress``),
+    so one that is far behind catches up ``MAX_ENTRIES`` entries per round trip.  (Seed
+    3857 -- 3 nodes, loss 0.3, duplicates 0.1, reconfiguring -- healed with a learner 421
+    entries behind, which took 213 rounds.)"""
+    longest = max(node.last_index for node in cluster.nodes.values())
+    return CALM_ROUNDS + 2 * -(-longest // MAX_ENTRIES)
 
 
 def converged(cluster: Cluster) -> bool:
@@ -246,6 +265,16 @@ def status(cluster: Cluster) -> str:
     pre_vote=st.booleans(),
     check_quorum=st.booleans(),
     reconfigure=st.booleans(),
+)
+@example(  # a learner healed 421 entries behind (``calm_rounds``)
+    seed=3857,
+    nodes=3,
+    loss=0.3,
+    duplicate=0.1,
+    snapshot_threshold=None,
+    pre_vote=True,
+    check_quorum=False,
+    reconfigure=True,
 )
 def test_safety_and_convergence_under_random_schedules(
     seed: int,
