@@ -31,7 +31,15 @@ sends ``Forward(command)`` to the one it knows, and retries every
    0.99-1.00 -- both measured when the simulator still sent held-off changes at
    ticks; now that it polls as the agents do, 0-100 ms and 0.99-1.00.)  Wins are
    checked after every table as well as on every tick, so a claim leaves as
-   soon as the last acknowledgement arrives.
+   soon as the last acknowledgement arrives.  The acknowledgement is the rival's
+   next CBBA change, held off like any other: sent to the claimer the moment a
+   rival names it the winner instead, the simulated batch with 8 ms hops
+   claimed at p50 69-83 ms rather than 74-143 ms over seeds 1-4, but committed
+   0.96-0.99 of sequential greedy's score rather than 0.97-0.99 (0.90-0.95
+   rather than 0.99-1.00 with instant links: a rival that has not yet heard
+   the rest of the round acknowledges too soon), and live, in 8 alternated
+   pairs of ``bench live --robots 20``, its p50 was 295-392 ms against
+   164-216 ms.
 3. A committed claim takes the task out of the auction for everyone (CBBA no
    longer bids on it; a robot that had it in its bundle drops it as if
    outbid).  A task reopened by ``Release`` or ``Expire`` re-enters it.
