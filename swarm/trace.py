@@ -25,9 +25,15 @@ def read(path: str | Path, *, complete_lines_only: bool = False) -> list[dict[st
     """Events of one JSONL file; a line that is not an event is a UsageError naming it.
 
     ``complete_lines_only``: a last line without its newline is being written
-    right now (a running swarm) and is left for the next read.
+    right now (a running swarm) and is left for the next read.  An unreadable file is
+    a UsageError naming it.
     """
-    text = Path(path).read_text(encoding="utf-8")
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise UsageError(f"{path}: cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise UsageError(f"{path}: not a UTF-8 text file of JSON lines") from None
     lines = text.split("\n")[:-1] if complete_lines_only else text.splitlines()
     return [event(line, path, n) for n, line in enumerate(lines, 1) if line.strip()]
 

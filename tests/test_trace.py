@@ -79,3 +79,13 @@ def test_a_line_that_is_not_an_event_names_the_line(tmp_path):
     path.write_text('{"t": 1, "event": "x"}\nnot json\n')
     with pytest.raises(UsageError, match=r"bad.jsonl:2"):
         traces.read(path)
+
+
+@pytest.mark.parametrize("content", [None, b"\xff\xfe binary\n"])
+def test_swarm_check_of_a_missing_or_binary_file_exits_2_naming_it(tmp_path, capsys, content):
+    path = tmp_path / "trace.jsonl"
+    if content is not None:
+        path.write_bytes(content)
+    assert main(["check", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"swarm: {path}: ") and "Traceback" not in err
