@@ -191,6 +191,8 @@ class Simulator:
         self.fleet, self.graph, self.limit = fleet, graph, bundle_limit
         self.encode, self.decode, self.config, self.observer = encode, decode, config, observer
         ids = self.ids = [r.id for r in fleet.robots]
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise UsageError(f"seed: expected a whole number >= 0, got {seed!r}")
         net_seed, phase_seed, raft_seed, gossip_seed = np.random.SeedSequence(seed).spawn(4)
         fanout = config.cbba.repair_fanout
         self.rotations = [

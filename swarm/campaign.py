@@ -110,6 +110,8 @@ def _run_one(args: tuple[int, str | None]) -> Outcome:
 def campaign(seeds: range, plant: str | None, workers: int | None) -> dict[str, Any]:
     began = time.perf_counter()
     jobs = [(s, plant) for s in seeds]
+    if workers is not None and workers < 1:
+        raise UsageError(f"--workers: expected a positive count, got {workers}")
     workers = workers or os.cpu_count() or 1
     if workers == 1:
         outcomes = [_run_one(j) for j in jobs]

@@ -133,6 +133,8 @@ def _faults(args: argparse.Namespace) -> int:
 
     if args.seeds < 1:
         raise UsageError(f"--seeds: expected a positive count, got {args.seeds}")
+    if args.seed < 0:
+        raise UsageError(f"--seed: expected a whole number >= 0, got {args.seed}")
     if args.trace:
         if args.seeds != 1:
             raise UsageError("--trace: give it with --seeds 1 (one replayed seed)")
@@ -196,6 +198,8 @@ def _net(args: argparse.Namespace) -> int:
             p = float(args.words[0])
         except ValueError:
             raise UsageError(f"net loss: expected a number, got {args.words[0]!r}") from None
+        if not 0 <= p <= 1:
+            raise UsageError(f"net loss: expected a probability from 0 to 1, got {p:g}")
         return _control(args, {"cmd": "loss", "p": p})
     return _control(args, {"cmd": "heal"})
 

@@ -301,3 +301,30 @@ def test_the_run_summary_gives_latencies_to_the_millisecond():
 
     assert _seconds(0.12886949999999975) == "0.129 s"
     assert _seconds(None) == "-"
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        pytest.param(
+            ["sim", str(SCENARIOS / "demo.toml"), "--seed", "-1"],
+            "seed: expected a whole number >= 0, got -1",
+            id="sim-seed",
+        ),
+        pytest.param(
+            ["faults", "--sim", "--seed", "-1"],
+            "--seed: expected a whole number >= 0, got -1",
+            id="faults-seed",
+        ),
+        pytest.param(
+            ["faults", "--sim", "--seeds", "2", "--workers", "0"],
+            "--workers: expected a positive count, got 0",
+            id="faults-workers",
+        ),
+    ],
+)
+def test_a_bad_seed_or_worker_count_exits_2_with_one_line(
+    capsys: pytest.CaptureFixture[str], argv: list[str], message: str
+) -> None:
+    code, out, err = run(capsys, *argv)
+    assert (code, out, err) == (2, "", f"swarm: {message}\n")

@@ -3,8 +3,13 @@
 from __future__ import annotations
 
 import json
+import math
 import time
 
+import pytest
+
+from consensus.errors import UsageError
+from swarm.cli import main
 from swarm.control import TRANSITION_EVENTS, Control, fleet_health
 
 
@@ -75,3 +80,16 @@ def test_a_resume_is_stamped_before_its_signal_and_a_pause_after(tmp_path):
     for kind in ("pause", "crash"):
         assert stamped[TRANSITION_EVENTS[kind]] > launch.signalled[kind], kind
     assert all(r["robot"] == "r0" for r in records)
+
+
+def test_a_loss_that_is_not_a_probability_is_refused_by_both_sides(capsys):
+    """``swarm net loss 2``: the command refuses it before asking any swarm, and a
+    launcher asked anyway refuses it too, its settings unchanged."""
+    assert main(["net", "loss", "2"]) == 2
+    assert capsys.readouterr().err == "swarm: net loss: expected a probability from 0 to 1, got 2\n"
+    control = object.__new__(Control)  # only the request handler, no sockets
+    control.net = {"blocked": [], "loss": None, "estop": False, "version": 0}
+    for p in (2.0, -0.1, math.nan):
+        with pytest.raises(UsageError, match="loss: expected a probability from 0 to 1"):
+            control.handle({"cmd": "loss", "p": p})
+    assert control.net["loss"] is None and control.net["version"] == 0
