@@ -46,8 +46,10 @@ from typing import Any, TypeVar
 import networkx as nx
 
 from consensus.allocation import Allocation
+from consensus.errors import UsageError
 from consensus.fleet import Fleet
 from experiments import baselines
+from experiments.flags import whole
 from experiments.fleets import generated_fleet
 from netsim.synchronous import RoundsResult, run_synchronous
 from netsim.topology import build_graph
@@ -219,7 +221,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     allocate = kinds.add_parser("allocate", help="synchronous CBBA vs SGA on full/ring/range")
     _shared_flags(allocate, SIZES, repeat=3)
-    allocate.add_argument("--seeds", type=int, default=20)
+    allocate.add_argument("--seeds", type=whole(1), default=20)
     allocate.set_defaults(run=run_allocate)
     sim = kinds.add_parser("sim", help="asynchronous CBBA in netsim vs the synchronous driver")
     _shared_flags(sim, bench_sim.SIZES, repeat=1)
@@ -240,14 +242,19 @@ def _parser() -> argparse.ArgumentParser:
 def _shared_flags(
     parser: argparse.ArgumentParser, sizes: Sequence[tuple[int, int]], repeat: int
 ) -> None:
-    parser.add_argument("--repeat", type=int, default=repeat, help="best wall time of N runs")
-    parser.add_argument("--bundle-limit", type=int, default=3)
+    parser.add_argument("--repeat", type=whole(1), default=repeat, help="best wall time of N runs")
+    parser.add_argument("--bundle-limit", type=whole(1), default=3)
     parser.add_argument("--sizes", type=parse_sizes, default=",".join(f"{r}x{t}" for r, t in sizes))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    args.run(args)
+    """Run one benchmark; bad flags, and settings a run refuses, exit 2 with one line."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    try:
+        args.run(args)
+    except UsageError as exc:
+        parser.exit(2, f"{parser.prog}: error: {exc}\n")
     return 0
 
 

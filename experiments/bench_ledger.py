@@ -38,7 +38,6 @@ machine, never thresholds.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -49,6 +48,7 @@ import numpy as np
 from consensus.fleet import Fleet
 from consensus.robot import NodeConfig, RobotNode
 from experiments.bench import best_of, positions, print_rows, size_fleet
+from experiments.flags import milliseconds, seconds, whole
 from netsim.links import LinkModel
 from netsim.sim import SimConfig, SimResult, Simulator, default_voters
 from netsim.topology import build_graph
@@ -96,16 +96,18 @@ class LedgerSetup:
 
 
 def add_flags(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--robots", type=_at_least(BASELINE_ROBOTS), default=DEFAULT_ROBOTS)
-    parser.add_argument("--tasks", type=_at_least(1), default=DEFAULT_TASKS)
+    parser.add_argument("--robots", type=whole(BASELINE_ROBOTS), default=DEFAULT_ROBOTS)
+    parser.add_argument("--tasks", type=whole(1), default=DEFAULT_TASKS)
     parser.add_argument(
         "--loss", type=parse_losses, default=",".join(f"{p:g}" for p in DEFAULT_LOSSES)
     )
-    parser.add_argument("--until", type=_positive, default=DEFAULT_UNTIL_S, help="virtual s")
-    parser.add_argument("--seed", type=int, default=1, help="simulator seed (links, ticks, Raft)")
-    parser.add_argument("--latency-ms", type=float, default=10.0)
-    parser.add_argument("--bundle-limit", type=int, default=3)
-    parser.add_argument("--repeat", type=int, default=1, help="best wall time of N runs")
+    parser.add_argument("--until", type=seconds, default=DEFAULT_UNTIL_S, help="virtual s")
+    parser.add_argument(
+        "--seed", type=whole(0), default=1, help="simulator seed (links, ticks, Raft)"
+    )
+    parser.add_argument("--latency-ms", type=milliseconds, default=10.0)
+    parser.add_argument("--bundle-limit", type=whole(1), default=3)
+    parser.add_argument("--repeat", type=whole(1), default=1, help="best wall time of N runs")
 
 
 def parse_losses(text: str) -> list[float]:
@@ -117,22 +119,6 @@ def parse_losses(text: str) -> list[float]:
     if not losses or not all(0.0 <= p <= 1.0 for p in losses):
         raise argparse.ArgumentTypeError(f"expected P[,P...] with 0 <= P <= 1, got {text!r}")
     return losses
-
-
-def _at_least(low: int) -> Any:
-    def parse(text: str) -> int:
-        if not (text.isdigit() and int(text) >= low):
-            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {text!r}")
-        return int(text)
-
-    return parse
-
-
-def _positive(text: str) -> float:
-    value = float(text)
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
-    return value
 
 
 # -- one run -----------------------------------------------------------------------
@@ -163,9 +149,9 @@ def counted_replica(sim: Simulator) -> tuple[RobotNode, bool]:
 def latencies_by_kind(sim: Simulator) -> dict[str, list[float]]:
     samples: dict[str, list[float]] = {kind: [] for kind in KINDS}
     for core in sim.robots:
-        for kind, seconds in core.latencies if core is not None else ():
+        for kind, latency in core.latencies if core is not None else ():
             if kind in samples:
-                samples[kind].append(seconds)
+                samples[kind].append(latency)
     return samples
 
 

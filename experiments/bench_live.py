@@ -99,7 +99,7 @@ import shutil
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
@@ -110,6 +110,7 @@ import numpy as np
 from consensus.errors import UsageError
 from consensus.fleet import Robot, Task, capable
 from experiments.bench import print_rows
+from experiments.flags import from_usage, number, seconds, whole
 from experiments.trial import scaled_fleet
 from swarm import trace as traces
 from swarm.dashboard import read_events
@@ -186,60 +187,26 @@ def parse_robots(text: str) -> list[int]:
     return [int(item) for item in items]
 
 
-def parse_count(text: str) -> int:
-    if not (text.strip().isdigit() and int(text) >= 1):
-        raise UsageError(f"expected a positive whole number, got {text!r}")
-    return int(text)
-
-
-def parse_hop_ms(text: str) -> float:
-    return _finite(text, lambda value: value >= 0, "a hop of 0 ms or more")
-
-
-def parse_seconds(text: str) -> float:
-    return _finite(text, lambda value: value > 0, "a positive number of seconds")
-
-
-def _finite(text: str, ok: Callable[[float], bool], what: str) -> float:
-    """``text`` as a finite float that ``ok`` accepts, else UsageError naming ``what``."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and ok(value)):
-        raise UsageError(f"expected {what}, got {text!r}")
-    return value
-
-
-def _argtype(parse: Callable[[str], Any]) -> Callable[[str], Any]:
-    """An argparse type from a parser raising UsageError (argparse prints its message)."""
-
-    def convert(text: str) -> Any:
-        try:
-            return parse(text)
-        except UsageError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from None
-
-    return convert
+hop_ms = number("a hop of 0 ms or more", lambda value: value >= 0)
+"""``--floor-hop-ms`` (argparse type)."""
 
 
 def add_flags(parser: argparse.ArgumentParser) -> None:
-    seconds = _argtype(parse_seconds)
     default = ",".join(map(str, DEFAULT_ROBOTS))
-    parser.add_argument("--robots", type=_argtype(parse_robots), default=default)
+    parser.add_argument("--robots", type=from_usage(parse_robots), default=default)
     parser.add_argument("--limit", type=seconds, default=120.0, help="s after the batch, per N")
     parser.add_argument("--batch-at", type=seconds, default=3.0, help="s after the epoch")
     parser.add_argument("--task-duration", type=seconds, default=1.0)
-    parser.add_argument("--seed", type=int, default=1, help="position jitter of the fleet")
+    parser.add_argument("--seed", type=whole(0), default=1, help="position jitter of the fleet")
     parser.add_argument("--start-per-robot", type=seconds, default=STARTUP_S_PER_ROBOT)
     parser.add_argument("--keep", action="store_true", help="keep each case's run directory")
-    parser.add_argument("--repeat", type=_argtype(parse_count), default=1, help="runs per N")
+    parser.add_argument("--repeat", type=whole(1), default=1, help="runs per N")
     parser.add_argument(
         "--floor", action="store_true", help="also the same batch in the simulator (no CPU cost)"
     )
     parser.add_argument(
         "--floor-hop-ms",
-        type=_argtype(parse_hop_ms),
+        type=hop_ms,
         default=0.0,
         help="the floor's median hop (lognormal); 0: instant loopback",
     )

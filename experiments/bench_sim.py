@@ -44,6 +44,7 @@ import networkx as nx
 
 from consensus.fleet import Fleet
 from experiments.bench import best_of, positions, print_rows, size_fleet, timed_synchronous
+from experiments.flags import milliseconds, probability, seconds, whole
 from netsim.links import LinkModel
 from netsim.sim import SimConfig, SimResult, Simulator
 from netsim.topology import build_graph
@@ -79,17 +80,10 @@ class SimSetup:
 
 
 def add_flags(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--until", type=_positive, default=DEFAULT_UNTIL_S, help="virtual s")
-    parser.add_argument("--seed", type=int, default=0, help="simulator seed (links, ticks)")
-    parser.add_argument("--latency-ms", type=float, default=20.0)
-    parser.add_argument("--loss", type=float, default=0.1)
-
-
-def _positive(text: str) -> float:
-    value = float(text)
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
-    return value
+    parser.add_argument("--until", type=seconds, default=DEFAULT_UNTIL_S, help="virtual s")
+    parser.add_argument("--seed", type=whole(0), default=0, help="simulator seed (links, ticks)")
+    parser.add_argument("--latency-ms", type=milliseconds, default=20.0)
+    parser.add_argument("--loss", type=probability, default=0.1)
 
 
 def connecting_radius(points: Sequence[tuple[float, float]]) -> float:

@@ -50,6 +50,7 @@ from consensus.messages import BidTable
 from consensus.robot import RobotNode
 from experiments.bench import print_rows
 from experiments.bench_live import LiveSetup
+from experiments.flags import whole
 from experiments.live_floor import batch_simulator
 from swarm import wire
 
@@ -135,9 +136,9 @@ def rows(n_robots: int, seed: int, repeat: int) -> list[dict[str, Any]]:
 
 
 def add_flags(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--robots", type=int, default=20, help="the bench live batch of N")
-    parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--repeat", type=int, default=5, help="best of K passes per stage")
+    parser.add_argument("--robots", type=whole(1), default=20, help="the bench live batch of N")
+    parser.add_argument("--seed", type=whole(0), default=1)
+    parser.add_argument("--repeat", type=whole(1), default=5, help="best of K passes per stage")
 
 
 def report(args: argparse.Namespace) -> list[dict[str, Any]]:

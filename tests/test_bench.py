@@ -292,11 +292,10 @@ def test_live_repeats_are_summarised_by_median_min_max_and_ratios_use_medians(ca
     ratio = bench_live.ratios(bench_live.medians(rows))
     assert ratio[1]["p50_ms_vs_base"] == pytest.approx(250.0 / 40.0)
     assert math.isnan(ratio[1]["all_claims_s_vs_base"])
-    assert bench_live.parse_count("3") == 3
     for bad in ("0", "-1", "two", ""):
         with pytest.raises(SystemExit):
             main(["live", "--repeat", bad])
-        assert "positive whole number" in capsys.readouterr().err
+        assert "expected an integer >= 1" in capsys.readouterr().err
 
 
 def test_the_protocol_floor_simulates_the_live_batch_and_counts_as_the_live_bench():
@@ -337,8 +336,8 @@ def test_a_floor_with_slow_hops_delays_every_frame_and_says_so():
 def test_floor_hops_must_be_a_time_of_zero_or_more(capsys):
     from experiments import bench_live
 
-    assert bench_live.parse_hop_ms("0") == 0.0
-    assert bench_live.parse_hop_ms("7.5") == 7.5
+    assert bench_live.hop_ms("0") == 0.0
+    assert bench_live.hop_ms("7.5") == 7.5
     for bad in ("-1", "nan", "inf", "slow"):
         with pytest.raises(SystemExit):
             main(["live", "--floor-hop-ms", bad])
@@ -394,3 +393,28 @@ def test_tables_prices_every_stage_of_a_received_table_against_msgpack(capsys):
     assert {r["tables"] for r in rows[:3]} == {len(seen.frames)}
     assert rows[3]["tables"] == seen.merged
     assert all(r["us_per_table"] > 0 for r in rows)
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["allocate", "--seeds", "0"], "argument --seeds: expected an integer >= 1, got '0'"),
+        (["sim", "--repeat", "0"], "argument --repeat: expected an integer >= 1, got '0'"),
+        (["sim", "--seed", "-1"], "argument --seed: expected an integer >= 0, got '-1'"),
+        (["sim", "--loss", "2"], "argument --loss: expected a probability from 0 to 1, got '2'"),
+        (["sim", "--latency-ms", "-5"], "expected a number of milliseconds >= 0, got '-5'"),
+        (["ledger", "--repeat", "0"], "argument --repeat: expected an integer >= 1, got '0'"),
+        (["ledger", "--bundle-limit", "0"], "expected an integer >= 1, got '0'"),
+        (["tables", "--seed", "-1"], "argument --seed: expected an integer >= 0, got '-1'"),
+        (["tables", "--robots", "0"], "argument --robots: expected an integer >= 1, got '0'"),
+        (["live", "--seed", "-1"], "argument --seed: expected an integer >= 0, got '-1'"),
+    ],
+)
+def test_every_benchmark_refuses_a_bad_flag_in_one_line_before_it_runs(capsys, argv, message):
+    """Found by trying them: each of these ran the benchmark (``--repeat 0`` as 1) or
+    died in a traceback from numpy or statistics."""
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
