@@ -68,6 +68,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--sim", action="store_true", help="allocate in the in-process simulator instead"
     )
+    run.add_argument(
+        "--robots", type=int, default=None, help="N robots: the scenario's first N, or copies"
+    )
     run.add_argument("--duration", type=float, default=None, help="seconds (live)")
     run.add_argument("--trace", default="swarm-trace.jsonl", help="merged trace (live)")
     run.add_argument(
@@ -310,6 +313,10 @@ def _run(args: argparse.Namespace) -> int:
     else:
         text = resources.files("swarm").joinpath("default.toml").read_text(encoding="utf-8")
         scenario = loads(text, "<embedded default>")
+    if args.robots is not None:
+        from swarm.roster import with_robots
+
+        scenario, text = with_robots(text, scenario.source, args.robots)
     if not args.sim:
         return _run_live(args, scenario, text)
     if not args.json:

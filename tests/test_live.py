@@ -244,3 +244,30 @@ def test_swarm_run_main_job_json_summary(tmp_path, monkeypatch):
         check=False,
     )
     assert check.returncode == 0 and "0 violations" in check.stdout
+
+
+def test_swarm_run_grows_the_default_roster_with_robots(tmp_path, monkeypatch):
+    """``swarm run --robots 7``: the default's five and two copies, each its own process
+    on the floor; the copies claim tasks, and the run's trace passes the check.  (In
+    10 s few tasks finish: they are driven to first, as the main job's test knows.)"""
+    import subprocess
+    import sys
+
+    monkeypatch.setenv("SWARM_HOME", str(tmp_path / "home"))
+    trace = tmp_path / "run.jsonl"
+    command = ["run", "--robots", "7", "--json", "--duration", "10", "--trace", str(trace)]
+    done = subprocess.run(
+        [sys.executable, "-m", "swarm.cli", *command],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    summary = json.loads(done.stdout)
+    assert summary["violations"] == 0
+    events = traces.read(trace)
+    claimers = {e["robot"] for e in events if e["event"] == "claim_committed"}
+    robots = {e["robot"] for e in events if e["event"] == "applied_log"}
+    assert robots == {"amr-1", "amr-2", "amr-3", "drone-1", "arm-1", "amr-1~1", "amr-2~1"}
+    assert claimers & {"amr-1~1", "amr-2~1"}, f"no copy claimed a task: {sorted(claimers)}"
