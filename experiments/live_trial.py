@@ -66,6 +66,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import tomli_w
+
 from consensus.allocation import Allocation
 from consensus.errors import UsageError
 from consensus.fleet import Fleet
@@ -129,52 +131,54 @@ def _range(base: Scenario, trial: Trial) -> float | None:
 
 def scenario_text(base: Scenario, fleet: Fleet, trial: Trial) -> str:
     """The trial's fleet and network as a scenario file (``swarm.scenario``'s contract)."""
-    lines = [
-        "[scenario]",
-        f"name = {_toml(f'{base.name}-{trial.robots}r-{trial.tasks}t-seed{trial.seed}')}",
-        f"seed = {trial.seed}",
-        f"duration_s = {_toml(trial.until_s)}",
-        "[allocation]",
-        f"bundle_limit = {trial.bundle_limit}",
-        "[world]",
-        f"size = {_toml(list(base.world.size))}",
-        f"robot_radius = {_toml(base.world.robot_radius)}",
-        "[network]",
-        f"topology = {_toml(trial.topology)}",
-        *([f"range_m = {_toml(range_m)}"] if (range_m := _range(base, trial)) is not None else []),
-        *(f"{k} = {_toml(v)}" for k, v in link_model(base, trial).to_config().items()),
+    range_m = _range(base, trial)
+    network = {
+        "topology": trial.topology,
+        **({} if range_m is None else {"range_m": range_m}),
+        **link_model(base, trial).to_config(),
+    }
+    robots = [
+        {
+            "id": r.id,
+            "position": list(r.position),
+            "speed": r.speed,
+            "skills": sorted(r.skills),
+            "available_at": r.available_at,
+            "battery": r.battery,
+            "max_payload": r.max_payload,
+        }
+        for r in fleet.robots
     ]
-    for r in fleet.robots:
-        lines += ["[[robots]]", f"id = {_toml(r.id)}", f"position = {_toml(list(r.position))}"]
-        lines += [f"speed = {_toml(r.speed)}", f"skills = {_toml(sorted(r.skills))}"]
-        lines += [f"available_at = {_toml(r.available_at)}", f"battery = {_toml(r.battery)}"]
-        lines += [f"max_payload = {_toml(r.max_payload)}"]
-    for t in fleet.tasks:
-        lines += ["[[tasks]]", f"id = {_toml(t.id)}", f"position = {_toml(list(t.position))}"]
-        lines += [f"skill = {_toml(t.skill)}", f"value = {_toml(t.value)}"]
-        lines += [f"discount = {_toml(t.discount)}", f"window = {_toml([t.earliest, t.latest])}"]
-        lines += [f"duration = {_toml(t.duration)}", f"payload = {_toml(t.payload)}"]
-        lines += [f"priority = {t.priority}", f"arrival_s = {_toml(t.arrival)}"]
-    for fault in scheduled_faults(trial, [r.id for r in fleet.robots]):
-        lines += ["[[faults]]", *(f"{k} = {_toml(v)}" for k, v in fault.items())]
-    return "\n".join(lines) + "\n"
-
-
-def _toml(value: Any) -> str:
-    """One TOML value: strings, booleans, numbers (inf too), arrays, inline tables."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str):
-        return json.dumps(value)
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        return ("inf" if value > 0 else "-inf") if math.isinf(value) else repr(value)
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml(v) for v in value) + "]"
-    if isinstance(value, Mapping):
-        return "{" + ", ".join(f"{k} = {_toml(v)}" for k, v in value.items()) + "}"
-    raise UsageError(f"cannot write {type(value).__name__} {value!r} as TOML")
+    tasks = [
+        {
+            "id": t.id,
+            "position": list(t.position),
+            "skill": t.skill,
+            "value": t.value,
+            "discount": t.discount,
+            "window": [t.earliest, t.latest],
+            "duration": t.duration,
+            "payload": t.payload,
+            "priority": t.priority,
+            "arrival_s": t.arrival,
+        }
+        for t in fleet.tasks
+    ]
+    faults = scheduled_faults(trial, [r.id for r in fleet.robots])
+    document = {
+        "scenario": {
+            "name": f"{base.name}-{trial.robots}r-{trial.tasks}t-seed{trial.seed}",
+            "seed": trial.seed,
+            "duration_s": trial.until_s,
+        },
+        "allocation": {"bundle_limit": trial.bundle_limit},
+        "world": {"size": list(base.world.size), "robot_radius": base.world.robot_radius},
+        "network": network,
+        "robots": robots,
+        "tasks": tasks,
+        **({"faults": faults} if faults else {}),
+    }
+    return tomli_w.dumps(document)
 
 
 def start_delay(processes: int) -> float:
