@@ -91,7 +91,6 @@ from each agent's ``claim_proposed`` (with ``why`` and ``won_for``) and
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import resource
@@ -106,6 +105,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
 
 from consensus.errors import UsageError
 from consensus.fleet import Robot, Task, capable
@@ -221,13 +221,26 @@ def batch_scenario(n_robots: int, setup: LiveSetup) -> tuple[Scenario, str]:
     text = resources.files("swarm").joinpath("default.toml").read_text(encoding="utf-8")
     base = servable(loads(text, "<embedded default>"), n_robots)
     fleet = scaled_fleet(base, n_robots, TASKS_PER_ROBOT * n_robots, setup.seed)
-    toml = "\n".join(
-        [
-            _head(base, n_robots, setup),
-            *(_robot_toml(r) for r in fleet.robots),
-            *(_task_toml(t, setup) for t in fleet.tasks),
-        ]
-    )
+    world = base.world
+    document = {
+        "scenario": {
+            "name": f"live-bench-{n_robots}",
+            "seed": setup.seed,
+            "duration_s": setup.batch_at + setup.limit + 10.0,  # agents outlive the case
+            "task_rate_per_s": 0.0,
+        },
+        "world": {
+            "size": list(world.size),
+            "obstacles": [[list(p) for p in poly] for poly in world.obstacles],
+            "docks": [list(d) for d in world.docks],
+            "robot_radius": world.robot_radius,
+        },
+        "allocation": {"bundle_limit": base.bundle_limit},
+        "network": {"topology": setup.topology},
+        "robots": [_robot_table(r) for r in fleet.robots],
+        "tasks": [_task_table(t, setup) for t in fleet.tasks],
+    }
+    toml = tomli_w.dumps(document)
     return loads(toml, f"<live bench {n_robots} robots>"), toml
 
 
@@ -237,61 +250,32 @@ def servable(base: Scenario, n_robots: int) -> Scenario:
     return replace(base, tasks=tuple(t for t in base.tasks if any(capable(r, t) for r in kinds)))
 
 
-def _head(base: Scenario, n_robots: int, setup: LiveSetup) -> str:
-    world = base.world
-    return (
-        _table(
-            "[scenario]",
-            name=f"live-bench-{n_robots}",
-            seed=setup.seed,
-            duration_s=setup.batch_at + setup.limit + 10.0,  # agents outlive the case; stop ends it
-            task_rate_per_s=0.0,
-        )
-        + _table(
-            "[world]",
-            size=list(world.size),
-            obstacles=[[list(p) for p in poly] for poly in world.obstacles],
-            docks=[list(d) for d in world.docks],
-            robot_radius=world.robot_radius,
-        )
-        + _table("[allocation]", bundle_limit=base.bundle_limit)
-        + _table("[network]", topology=setup.topology)
-    )
-
-
-def _robot_toml(robot: Robot) -> str:
+def _robot_table(robot: Robot) -> dict[str, Any]:
     payload = {} if math.isinf(robot.max_payload) else {"max_payload": robot.max_payload}
-    return _table(
-        "[[robots]]",
-        id=robot.id,
-        position=list(robot.position),
-        speed=robot.speed,
-        skills=sorted(robot.skills),
-        available_at=robot.available_at,
-        battery=robot.battery,
+    return {
+        "id": robot.id,
+        "position": list(robot.position),
+        "speed": robot.speed,
+        "skills": sorted(robot.skills),
+        "available_at": robot.available_at,
+        "battery": robot.battery,
         **payload,
-    )
+    }
 
 
-def _task_toml(task: Task, setup: LiveSetup) -> str:
+def _task_table(task: Task, setup: LiveSetup) -> dict[str, Any]:
     """No window: the task may start any time after the batch."""
-    return _table(
-        "[[tasks]]",
-        id=task.id,
-        position=list(task.position),
-        skill=task.skill,
-        value=task.value,
-        discount=task.discount,
-        duration=setup.task_duration,
-        payload=task.payload,
-        priority=task.priority,
-        arrival_s=setup.batch_at,
-    )
-
-
-def _table(header: str, **keys: Any) -> str:
-    """One TOML table; JSON spells these strings, numbers and arrays as TOML does."""
-    return "\n".join([header, *(f"{k} = {json.dumps(v)}" for k, v in keys.items())]) + "\n"
+    return {
+        "id": task.id,
+        "position": list(task.position),
+        "skill": task.skill,
+        "value": task.value,
+        "discount": task.discount,
+        "duration": setup.task_duration,
+        "payload": task.payload,
+        "priority": task.priority,
+        "arrival_s": setup.batch_at,
+    }
 
 
 # -- one live case ---------------------------------------------------------------------
