@@ -208,7 +208,9 @@ def _net(args: argparse.Namespace) -> int:
 
 
 def _control(args: argparse.Namespace, message: dict[str, Any]) -> int:
-    print(json.dumps(_request(args, message), indent=1) if message["cmd"] == "status" else "ok")
+    """Send one command to the swarm; print the status, or "ok" once it is done."""
+    reply = _request(args, message)
+    print(json.dumps(reply, indent=1) if message["cmd"] == "status" else "ok")
     return 0
 
 

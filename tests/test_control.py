@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from pathlib import Path
 
 import pytest
 
@@ -93,3 +94,70 @@ def test_a_loss_that_is_not_a_probability_is_refused_by_both_sides(capsys):
         with pytest.raises(UsageError, match="loss: expected a probability from 0 to 1"):
             control.handle({"cmd": "loss", "p": p})
     assert control.net["loss"] is None and control.net["version"] == 0
+
+
+class FakeLauncher:
+    """A launcher's control socket in a thread: records each request, answers ``reply``
+    (at most ``limit`` requests, none waited for longer than 5 s)."""
+
+    def __init__(self, run: Path, reply: dict, limit: int) -> None:
+        import threading
+
+        import zmq
+
+        self.requests: list[dict] = []
+        self.socket = zmq.Context.instance().socket(zmq.REP)
+        self.socket.setsockopt(zmq.LINGER, 0)
+        port = self.socket.bind_to_random_port("tcp://127.0.0.1")
+        (run / "control").write_text(f"tcp://127.0.0.1:{port}")
+        self.thread = threading.Thread(target=self._serve, args=(reply, limit), daemon=True)
+        self.thread.start()
+
+    def _serve(self, reply: dict, limit: int) -> None:
+        for _ in range(limit):
+            if not self.socket.poll(5000):
+                break
+            self.requests.append(json.loads(self.socket.recv()))
+            self.socket.send(json.dumps(reply).encode())
+
+    def close(self) -> None:
+        self.thread.join(timeout=10)
+        self.socket.close(linger=0)
+
+
+COMMANDS = [
+    (["kill", "r2"], {"cmd": "kill", "robot": "r2"}),
+    (["pause", "r2"], {"cmd": "pause", "robot": "r2"}),
+    (["resume", "r2"], {"cmd": "resume", "robot": "r2"}),
+    (
+        ["net", "partition", "r0,r1", "/", "r2"],
+        {"cmd": "partition", "groups": [["r0", "r1"], ["r2"]]},
+    ),
+    (["net", "heal"], {"cmd": "heal"}),
+    (["net", "loss", "0.2"], {"cmd": "loss", "p": 0.2}),
+    (["estop"], {"cmd": "estop"}),
+]
+
+
+def test_every_control_command_reaches_the_launcher(tmp_path, capsys):
+    """Each command sends its request and prints "ok" only once the launcher answered.
+    (Until this test, only ``swarm status`` sent anything: the rest printed "ok" and
+    exited 0 without a word to the swarm.)"""
+    launcher = FakeLauncher(tmp_path, {"ok": True}, limit=len(COMMANDS))
+    try:
+        for argv, _ in COMMANDS:
+            assert main([*argv, "--run", str(tmp_path)]) == 0
+            assert capsys.readouterr().out == "ok\n"
+    finally:
+        launcher.close()
+    assert launcher.requests == [request for _, request in COMMANDS]
+
+
+def test_a_command_the_launcher_refuses_exits_2_with_its_reason(tmp_path, capsys):
+    launcher = FakeLauncher(tmp_path, {"ok": False, "error": "kill: unknown robot 'r9'"}, 1)
+    try:
+        assert main(["kill", "r9", "--run", str(tmp_path)]) == 2
+    finally:
+        launcher.close()
+    out, err = capsys.readouterr()
+    assert (out, err) == ("", "swarm: kill: unknown robot 'r9'\n")
