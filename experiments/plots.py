@@ -294,8 +294,8 @@ def _completion_curve(
     stats = [mean_ci([c[k] for c in curves]) for k in range(len(grid))]
     style = "--" if label == "cbba-ledger" else "-"  # the ledger's no-travel execution model
     ax.plot(grid, [m for m, _ in stats], style, color=colour, label=label)
-    if len(curves) > 1:
-        low, high = [m - c for m, c in stats], [m + c for m, c in stats]
+    if len(curves) > 1:  # a count is never negative, whatever few seeds' t-interval says
+        low, high = [max(0.0, m - c) for m, c in stats], [m + c for m, c in stats]
         ax.fill_between(grid, low, high, color=colour, alpha=0.12)
 
 

@@ -510,3 +510,22 @@ def test_live_scenario_text_carries_the_grids_faults_but_the_allocators_crash():
         ("crash", ids[1]),
         ("restart", ids[1]),
     ], "the allocator's crash is fired by the trial when it comes (the leader then)"
+
+
+def test_the_completions_band_never_dips_below_zero_tasks():
+    """Three seeds, one finishing two tasks early and two none: the mean's t-interval
+    reaches below 0 there, a count's band does not."""
+    from experiments.plots import _completion_curve
+
+    class Axes:
+        def plot(self, *args, **kwargs) -> None:
+            self.mean = args[1]
+
+        def fill_between(self, grid, low, high, **kwargs) -> None:
+            self.low, self.high = low, high
+
+    ax = Axes()
+    _completion_curve(ax, [0.0, 5.0, 10.0], [[1.0, 2.0], [], []], "cbba", "C0")
+    assert ax.mean[1] == pytest.approx(2 / 3) and min(ax.low) == 0.0
+    assert all(lo <= m <= hi for lo, m, hi in zip(ax.low, ax.mean, ax.high, strict=True))
+    assert ax.high[1] > 2.0  # the upper side is the interval's own
