@@ -108,14 +108,14 @@ import numpy as np
 import tomli_w
 
 from consensus.errors import UsageError
-from consensus.fleet import Robot, Task, capable
+from consensus.fleet import Task, capable
 from experiments.bench import print_rows
 from experiments.flags import from_usage, number, seconds, whole
 from experiments.trial import scaled_fleet
 from swarm import trace as traces
 from swarm.dashboard import read_events
 from swarm.launch import START_DELAY_S, Launch
-from swarm.scenario import Scenario, loads
+from swarm.scenario import Scenario, loads, robot_table, task_table
 
 DEFAULT_ROBOTS = (5, 20, 50, 100)
 TASKS_PER_ROBOT = 2
@@ -237,7 +237,7 @@ def batch_scenario(n_robots: int, setup: LiveSetup) -> tuple[Scenario, str]:
         },
         "allocation": {"bundle_limit": base.bundle_limit},
         "network": {"topology": setup.topology},
-        "robots": [_robot_table(r) for r in fleet.robots],
+        "robots": [robot_table(r) for r in fleet.robots],
         "tasks": [_task_table(t, setup) for t in fleet.tasks],
     }
     toml = tomli_w.dumps(document)
@@ -250,32 +250,11 @@ def servable(base: Scenario, n_robots: int) -> Scenario:
     return replace(base, tasks=tuple(t for t in base.tasks if any(capable(r, t) for r in kinds)))
 
 
-def _robot_table(robot: Robot) -> dict[str, Any]:
-    payload = {} if math.isinf(robot.max_payload) else {"max_payload": robot.max_payload}
-    return {
-        "id": robot.id,
-        "position": list(robot.position),
-        "speed": robot.speed,
-        "skills": sorted(robot.skills),
-        "available_at": robot.available_at,
-        "battery": robot.battery,
-        **payload,
-    }
-
-
 def _task_table(task: Task, setup: LiveSetup) -> dict[str, Any]:
     """No window: the task may start any time after the batch."""
-    return {
-        "id": task.id,
-        "position": list(task.position),
-        "skill": task.skill,
-        "value": task.value,
-        "discount": task.discount,
-        "duration": setup.task_duration,
-        "payload": task.payload,
-        "priority": task.priority,
-        "arrival_s": setup.batch_at,
-    }
+    table = task_table(task)
+    del table["window"]
+    return table | {"duration": setup.task_duration, "arrival_s": setup.batch_at}
 
 
 # -- one live case ---------------------------------------------------------------------

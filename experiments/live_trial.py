@@ -87,7 +87,7 @@ from experiments.trial import (
 from swarm import trace as traces
 from swarm.central_agent import MIN_WORK_S, CentralLaunch
 from swarm.launch import Launch
-from swarm.scenario import Scenario, loads
+from swarm.scenario import Scenario, loads, robot_table, task_table
 
 ALLOCATOR = "@allocator"
 START_S_PER_PROCESS = 1.2
@@ -137,33 +137,6 @@ def scenario_text(base: Scenario, fleet: Fleet, trial: Trial) -> str:
         **({} if range_m is None else {"range_m": range_m}),
         **link_model(base, trial).to_config(),
     }
-    robots = [
-        {
-            "id": r.id,
-            "position": list(r.position),
-            "speed": r.speed,
-            "skills": sorted(r.skills),
-            "available_at": r.available_at,
-            "battery": r.battery,
-            "max_payload": r.max_payload,
-        }
-        for r in fleet.robots
-    ]
-    tasks = [
-        {
-            "id": t.id,
-            "position": list(t.position),
-            "skill": t.skill,
-            "value": t.value,
-            "discount": t.discount,
-            "window": [t.earliest, t.latest],
-            "duration": t.duration,
-            "payload": t.payload,
-            "priority": t.priority,
-            "arrival_s": t.arrival,
-        }
-        for t in fleet.tasks
-    ]
     faults = scheduled_faults(trial, [r.id for r in fleet.robots])
     document = {
         "scenario": {
@@ -174,8 +147,8 @@ def scenario_text(base: Scenario, fleet: Fleet, trial: Trial) -> str:
         "allocation": {"bundle_limit": trial.bundle_limit},
         "world": {"size": list(base.world.size), "robot_radius": base.world.robot_radius},
         "network": network,
-        "robots": robots,
-        "tasks": tasks,
+        "robots": [robot_table(r) for r in fleet.robots],
+        "tasks": [task_table(t) for t in fleet.tasks],
         **({"faults": faults} if faults else {}),
     }
     return tomli_w.dumps(document)

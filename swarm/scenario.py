@@ -217,6 +217,35 @@ def _robot(t: Mapping[str, Any], where: str) -> Robot:
     )
 
 
+def robot_table(robot: Robot) -> dict[str, Any]:
+    """The ``[[robots]]`` entry that parses back to ``robot`` (for generated scenarios)."""
+    return {
+        "id": robot.id,
+        "position": list(robot.position),
+        "speed": robot.speed,
+        "skills": sorted(robot.skills),
+        "available_at": robot.available_at,
+        "battery": robot.battery,
+        "max_payload": robot.max_payload,
+    }
+
+
+def task_table(task: Task) -> dict[str, Any]:
+    """The ``[[tasks]]`` entry that parses back to ``task`` (for generated scenarios)."""
+    return {
+        "id": task.id,
+        "position": list(task.position),
+        "skill": task.skill,
+        "value": task.value,
+        "discount": task.discount,
+        "window": [task.earliest, task.latest],
+        "duration": task.duration,
+        "payload": task.payload,
+        "priority": task.priority,
+        "arrival_s": task.arrival,
+    }
+
+
 def parse_task(t: Mapping[str, Any], where: str) -> Task:
     """One task table (``[[tasks]]`` or a submitted task); UsageError names ``where``."""
     return _task(t, where)
