@@ -50,20 +50,27 @@ def with_robots(text: str, source: str, robots: int) -> tuple[Scenario, str]:
             f"--robots {robots}: {source} names every link of its {len(listed)} robots "
             '([network] topology = "edges"); list the robots in the file instead'
         )
-    roadmap = Roadmap(base.world)
-    chosen = [dict(t) for t in listed[:robots]]
-    placed = [r.position for r in base.robots[:robots]]
-    for n in range(len(listed), robots):
-        original = listed[n % len(listed)]
-        spot = free_spot(roadmap, base.robots[n % len(listed)].position, placed)
-        chosen.append({**original, "id": f"{original['id']}~{n // len(listed)}", "position": spot})
-        placed.append((spot[0], spot[1]))
-    document["robots"] = chosen
+    document["robots"] = listed[:robots] + _copies(base, listed, robots)
     scaled = tomli_w.dumps(document)
     return loads(scaled, f"{source} with --robots {robots}"), scaled
 
 
-def free_spot(roadmap: Roadmap, origin: Point, placed: Sequence[Point]) -> list[float]:
+def _copies(base: Scenario, listed: list[dict[str, Any]], robots: int) -> list[dict[str, Any]]:
+    """The entries of the robots beyond those listed: copies in turn, on free floor."""
+    if robots <= len(listed):
+        return []
+    roadmap, placed = Roadmap(base.world), [r.position for r in base.robots]
+    copies = []
+    for n in range(len(listed), robots):
+        original = listed[n % len(listed)]
+        spot = free_spot(roadmap, base.robots[n % len(listed)].position, placed)
+        copy_id = f"{original['id']}~{n // len(listed)}"
+        copies.append({**original, "id": copy_id, "position": list(spot)})
+        placed.append(spot)
+    return copies
+
+
+def free_spot(roadmap: Roadmap, origin: Point, placed: Sequence[Point]) -> Point:
     """The first free point on rings around ``origin`` (module doc), to the millimetre."""
     step = SPACING * roadmap.radius
     width, height = roadmap.world.size
@@ -74,7 +81,7 @@ def free_spot(roadmap: Roadmap, origin: Point, placed: Sequence[Point]) -> list[
             x = round(origin[0] + ring * step * math.cos(angle), 3)
             y = round(origin[1] + ring * step * math.sin(angle), 3)
             if roadmap.free((x, y)) and all(math.dist((x, y), q) >= step - EPS for q in placed):
-                return [x, y]
+                return x, y
     raise UsageError(
         f"--robots: no free place left on the {width:g} x {height:g} m floor for another "
         f"robot ({len(placed)} placed, {step:g} m apart)"
