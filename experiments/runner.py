@@ -113,8 +113,13 @@ def _cell(value: Any) -> str:
     return str(value)
 
 
-def commit() -> str:
-    """``git rev-parse HEAD`` of this checkout (``-dirty`` if it has changes), or unknown."""
+def commit(ignore: Sequence[Path] = ()) -> str:
+    """``git rev-parse HEAD`` of this checkout (``-dirty`` if it has changes), or unknown.
+
+    Changes under ``ignore`` -- where results are being written -- do not count:
+    ``experiments.results`` writes each study's CSV into the tracked ``docs/data``,
+    so every study after the first read ``-dirty`` though no code had changed."""
+    excluded = [f":(exclude){p.resolve().relative_to(REPO)}" for p in ignore if _inside(p)]
     try:
         head = subprocess.run(
             ["git", "rev-parse", "HEAD"],
@@ -125,7 +130,7 @@ def commit() -> str:
             check=True,
         ).stdout.strip()
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", *excluded],
             cwd=REPO,
             capture_output=True,
             text=True,
@@ -134,6 +139,11 @@ def commit() -> str:
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return head + ("-dirty" if dirty.strip() else "") if head else "unknown"
+
+
+def _inside(path: Path) -> bool:
+    """Below the checkout (never the checkout itself: that would ignore every change)."""
+    return path.resolve().is_relative_to(REPO) and path.resolve() != REPO
 
 
 # -- running ------------------------------------------------------------------------------
@@ -184,7 +194,7 @@ def run_experiment(
         for trial in trials(exp):
             check_live(trial)  # refuse the whole grid before starting anything
     results = Results(out / f"{exp.name}.csv")
-    sha = commit()
+    sha = commit(ignore=[out])
     grid = [(trial, scenario_hash(trial, mode)) for trial in trials(exp)]
     todo = [(t, d) for t, d in grid if (t.algorithm, str(t.seed), d) not in results.done]
     summary: dict[str, Any] = {

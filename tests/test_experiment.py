@@ -529,3 +529,43 @@ def test_the_completions_band_never_dips_below_zero_tasks():
     assert ax.mean[1] == pytest.approx(2 / 3) and min(ax.low) == 0.0
     assert all(lo <= m <= hi for lo, m, hi in zip(ax.low, ax.mean, ax.high, strict=True))
     assert ax.high[1] > 2.0  # the upper side is the interval's own
+
+
+def test_rows_written_into_the_checkout_do_not_make_the_commit_read_dirty(tmp_path, monkeypatch):
+    """``experiments.results`` writes each study's CSV into the tracked docs/data: a
+    change there does not count, a change anywhere else still does."""
+    import subprocess
+
+    from experiments import runner
+
+    def git(*args: str) -> None:
+        subprocess.run(
+            ["git", "-c", "user.name=t", "-c", "user.email=t@t", *args],
+            cwd=tmp_path,
+            check=True,
+            capture_output=True,
+        )
+
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "study.csv").write_text("a\n")
+    (tmp_path / "code.py").write_text("x = 1\n")
+    git("init", "-q")
+    git("add", ".")
+    git("commit", "-q", "-m", "start")
+    monkeypatch.setattr(runner, "REPO", tmp_path.resolve())
+    clean = runner.commit()
+    assert re.fullmatch(r"[0-9a-f]{40}", clean)
+    (tmp_path / "data" / "study.csv").write_text("a\n1\n")
+    assert runner.commit() == clean + "-dirty"
+    assert runner.commit(ignore=[tmp_path / "data"]) == clean
+    assert runner.commit(ignore=[tmp_path]) == clean + "-dirty", "never ignore the whole tree"
+    (tmp_path / "code.py").write_text("x = 2\n")
+    assert runner.commit(ignore=[tmp_path / "data"]) == clean + "-dirty"
+
+
+def test_a_study_names_the_commits_its_rows_were_measured_on():
+    from experiments.results import measured_on
+
+    rows = [{"commit": "b"}, {"commit": "a"}, {"commit": "b"}, {"commit": ""}]
+    assert measured_on(rows) == "`b` (2 rows), `a` (1 row), `unknown` (1 row)"
+    assert measured_on([{"commit": "a"}] * 3) == "`a`"
