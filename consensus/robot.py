@@ -31,7 +31,12 @@ sends ``Forward(command)`` to the one it knows, and retries every
    0.99-1.00 -- both measured when the simulator still sent held-off changes at
    ticks; now that it polls as the agents do, 0-100 ms and 0.99-1.00.)  Wins are
    checked after every table as well as on every tick, so a claim leaves as
-   soon as the last acknowledgement arrives.  The acknowledgement is the rival's
+   soon as the last acknowledgement arrives -- but not at the arrival itself:
+   claiming an uncontested win there, a table earlier, took those tasks out of
+   the auction while the rest of the batch was still being bid for, and the
+   simulated batch claimed later (seeds 1-4: p50 38-83 ms rather than 31-83 ms
+   with 3 ms hops, 112-154 ms rather than 74-143 ms with 8 ms hops; later in 7
+   of the 8 runs).  The acknowledgement is the rival's
    next CBBA change, held off like any other: sent to the claimer the moment a
    rival names it the winner instead, the simulated batch with 8 ms hops
    claimed at p50 69-83 ms rather than 74-143 ms over seeds 1-4, but committed
