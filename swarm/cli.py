@@ -287,7 +287,7 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
         print()
         print(
             f"tasks completed {summary['tasks_completed']}/{summary['tasks_total']} "
-            f"({summary['tasks_submitted']} submitted)  "
+            f"({summary['tasks_claimed']} claimed, {summary['tasks_submitted']} submitted)  "
             f"distance driven {summary['distance_driven_m'] or 0:.1f} m  "
             f"time-to-claim p50 {_seconds(lat['p50'])} p95 {_seconds(lat['p95'])}  "
             f"violations {summary['violations']}  trace {summary['trace']}"

@@ -14,7 +14,9 @@ success, on error and on Ctrl-C it sends SIGTERM to each child by PID, waits
 run lasts it shows a live dashboard (rich) from the agents' status files.
 At the end it merges the traces, runs the checker (``swarm.trace``) and
 returns the summary: ``tasks_completed``, ``tasks_total``,
-``claim_latency_s`` {p50, p95}, ``messages``, ``violations``, ``trace``.
+``claim_latency_s`` {p50, p95}, ``messages``, ``violations``, ``trace`` -- and
+``tasks_claimed`` (tasks with a committed claim: on a large floor and a short
+run most are still being driven to or worked on when it ends).
 """
 
 from __future__ import annotations
@@ -177,6 +179,7 @@ class Launch:
         return {
             "distance_driven_m": distance,
             "tasks_completed": len(done),
+            "tasks_claimed": len(latencies),
             "tasks_total": len(self.scenario.tasks) + len(submitted),
             "tasks_submitted": len(submitted),
             "claim_latency_s": _percentiles(latencies),
@@ -227,6 +230,7 @@ def _arrival(entry: Any) -> float:
 
 
 def _claim_latencies(events: list[dict[str, Any]], tasks: Sequence[Task]) -> list[float]:
+    """Arrival to first committed claim, one per task that was ever claimed."""
     arrival = {t.id: t.arrival for t in tasks}
     first: dict[str, float] = {}
     for e in events:

@@ -235,6 +235,9 @@ def test_swarm_run_main_job_json_summary(tmp_path, monkeypatch):
         assert key in summary
     listed_and_streamed = len(loads(default_text()).streamed(10.0).tasks)
     assert summary["violations"] == 0 and summary["tasks_total"] == listed_and_streamed > 15
+    assert summary["tasks_completed"] <= summary["tasks_claimed"] <= summary["tasks_total"]
+    claimed = {e["task"] for e in traces.read(trace) if e["event"] == "claim_committed"}
+    assert summary["tasks_claimed"] == len(claimed) > 0
     assert trace.exists() and traces.check(traces.read(trace)) == []
     check = subprocess.run(
         [sys.executable, "-m", "swarm.cli", "check", str(trace)],
