@@ -1,4 +1,5 @@
-"""Fault-injection campaigns in the simulator: ``swarm faults --sim --seeds N``.
+"""Fault-injection campaigns in the simulator: ``swarm faults --sim --seeds N``
+(between real processes: ``swarm.live_campaign``).
 
 Each seed builds the same small fleet (5 robots, 6 tasks, full graph) on a
 network drawn from the seed (delay up to 120 ms, loss up to 30 %, duplicates,

@@ -54,12 +54,20 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--ledger", action="store_true", help="also run Raft + the claim ledger")
     sim.set_defaults(handler=_sim)
     faults = sub.add_parser("faults", help="fault-injection campaign with safety checks")
-    faults.add_argument("--sim", action="store_true", required=True, help="in the simulator")
-    faults.add_argument("--seeds", type=int, default=100, help="how many seeds (from --seed)")
+    where = faults.add_mutually_exclusive_group(required=True)
+    where.add_argument("--sim", action="store_true", help="in the simulator")
+    where.add_argument("--live", action="store_true", help="between real robot processes")
+    faults.add_argument(
+        "--seeds", type=int, default=None, help="how many seeds from --seed (100 sim, 3 live)"
+    )
     faults.add_argument("--seed", type=int, default=0, help="first seed (alone: replay it)")
-    faults.add_argument("--plant", default=None, help="test only: turn on one planted bug")
-    faults.add_argument("--workers", type=int, default=None)
-    faults.add_argument("--trace", default=None, help="with one seed: write its trace")
+    faults.add_argument("--plant", default=None, help="sim, test only: turn on a planted bug")
+    faults.add_argument("--workers", type=int, default=None, help="sim: worker processes")
+    faults.add_argument("--trace", default=None, help="sim, with one seed: write its trace")
+    faults.add_argument("--scenario", default=None, help="live: scenario (default: embedded)")
+    faults.add_argument("--robots", type=int, default=None, help="live: N robots, as swarm run")
+    faults.add_argument("--duration", type=float, default=None, help="live: s per seed (40)")
+    faults.add_argument("--out", default=None, help="live: traces dir (swarm-faults)")
     faults.add_argument("--json", action="store_true")
     faults.set_defaults(handler=_faults)
     run = sub.add_parser("run", help="run a swarm (default: the embedded warehouse)")
@@ -134,10 +142,16 @@ def _faults(args: argparse.Namespace) -> int:
     from swarm.campaign import build, campaign
     from swarm.simulate import write_trace
 
-    if args.seeds < 1:
+    if args.seeds is not None and args.seeds < 1:
         raise UsageError(f"--seeds: expected a positive count, got {args.seeds}")
     if args.seed < 0:
         raise UsageError(f"--seed: expected a whole number >= 0, got {args.seed}")
+    if args.live:
+        return _faults_live(args)
+    for flag in ("scenario", "robots", "duration", "out"):
+        if getattr(args, flag) is not None:
+            raise UsageError(f"--{flag}: only with --live")
+    args.seeds = 100 if args.seeds is None else args.seeds
     if args.trace:
         if args.seeds != 1:
             raise UsageError("--trace: give it with --seeds 1 (one replayed seed)")
@@ -305,16 +319,80 @@ def _interrupted(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
-def _run(args: argparse.Namespace) -> int:
-    from experiments.allocate import allocate
+def _read_scenario(path: str | None) -> tuple[Any, str]:
+    """The scenario at ``path`` (None: the embedded default) and its text."""
     from swarm.scenario import load, loads
 
-    if args.scenario:
-        scenario = load(args.scenario)  # refuses a missing or bad file with exit 2
-        text = open(args.scenario, encoding="utf-8").read()
+    if path:
+        scenario = load(path)  # refuses a missing or bad file with exit 2
+        return scenario, open(path, encoding="utf-8").read()
+    text = resources.files("swarm").joinpath("default.toml").read_text(encoding="utf-8")
+    return loads(text, "<embedded default>"), text
+
+
+def _faults_live(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from swarm.live_campaign import DEFAULT_DURATION_S, DEFAULT_SEEDS, LiveOutcome, live_campaign
+
+    for flag in ("plant", "workers", "trace"):
+        if getattr(args, flag) is not None:
+            raise UsageError(f"--{flag}: only with --sim")
+    duration = DEFAULT_DURATION_S if args.duration is None else args.duration
+    if not duration > 0:
+        raise UsageError(f"--duration: expected a positive number of seconds, got {duration}")
+    scenario, text = _read_scenario(args.scenario)
+    replay = " ".join(
+        ["swarm faults --live"]
+        + ([f"--scenario {args.scenario}"] if args.scenario else [])
+        + ([f"--robots {args.robots}"] if args.robots is not None else [])
+        + [f"--duration {duration:g}"]
+    )
+
+    def progress(o: LiveOutcome) -> None:
+        if not args.json:
+            print(
+                f"seed {o.seed}: {o.robots} robots, faults {', '.join(o.faults) or 'none'}: "
+                f"{'FAILED' if o.failed else 'ok'}, {len(o.problems)} violations, "
+                f"{o.tasks_completed} tasks completed, trace {o.trace}",
+                flush=True,
+            )
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _interrupted)
+    report = live_campaign(
+        text,
+        scenario.source,
+        range(args.seed, args.seed + (DEFAULT_SEEDS if args.seeds is None else args.seeds)),
+        robots=args.robots,
+        duration_s=duration,
+        out=Path(args.out or "swarm-faults"),
+        replay=replay,
+        progress=progress,
+    )
+    if args.json:
+        print(json.dumps(report))
     else:
-        text = resources.files("swarm").joinpath("default.toml").read_text(encoding="utf-8")
-        scenario = loads(text, "<embedded default>")
+        print(
+            f"{report['seeds']} live seeds from {report['first_seed']}: {report['failed']} "
+            f"failed, {report['tasks_completed']} tasks completed, {report['wall_s']:.0f} s"
+        )
+        for failure in report["failures"]:
+            for problem in failure["problems"]:
+                print(f"  seed {failure['seed']}: VIOLATION {problem}")
+            for robot, code in failure["exit_codes"].items():
+                print(f"  seed {failure['seed']}: {robot} exited {code}")
+            print(f"    trace: {failure['trace']}  replay: {failure['replay']}")
+    if report["interrupted"]:
+        print("swarm faults: interrupted; every process it started is stopped", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return 1 if report["failed"] else 0
+
+
+def _run(args: argparse.Namespace) -> int:
+    from experiments.allocate import allocate
+
+    scenario, text = _read_scenario(args.scenario)
     if args.robots is not None:
         from swarm.roster import with_robots
 

@@ -321,6 +321,21 @@ def test_the_run_summary_gives_latencies_to_the_millisecond():
             "--workers: expected a positive count, got 0",
             id="faults-workers",
         ),
+        pytest.param(
+            ["faults", "--live", "--plant", "claim_without_open_check"],
+            "--plant: only with --sim",
+            id="faults-live-plant",
+        ),
+        pytest.param(
+            ["faults", "--sim", "--robots", "3"],
+            "--robots: only with --live",
+            id="faults-sim-robots",
+        ),
+        pytest.param(
+            ["faults", "--live", "--duration", "0"],
+            "--duration: expected a positive number of seconds, got 0.0",
+            id="faults-live-duration",
+        ),
     ],
 )
 def test_a_bad_seed_or_worker_count_exits_2_with_one_line(

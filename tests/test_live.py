@@ -274,3 +274,33 @@ def test_swarm_run_grows_the_default_roster_with_robots(tmp_path, monkeypatch):
     robots = {e["robot"] for e in events if e["event"] == "applied_log"}
     assert robots == {"amr-1", "amr-2", "amr-3", "drone-1", "arm-1", "amr-1~1", "amr-2~1"}
     assert claimers & {"amr-1~1", "amr-2~1"}, f"no copy claimed a task: {sorted(claimers)}"
+
+
+def test_swarm_faults_live_plays_a_random_schedule_and_checks_its_trace(tmp_path, monkeypatch):
+    """``swarm faults --live``: seed 6's schedule on 4 robots -- a crash and its
+    restart, a partition and its heal, a flap -- played between real processes; the
+    report names the schedule, and the trace it kept passes the checker."""
+    import subprocess
+    import sys
+
+    from swarm.live_campaign import chaos_scenario
+
+    monkeypatch.setenv("SWARM_HOME", str(tmp_path / "home"))
+    out = tmp_path / "campaign"
+    command = [sys.executable, "-m", "swarm.cli", "faults", "--live", "--json"]
+    command += ["--seed", "6", "--seeds", "1", "--robots", "4", "--duration", "16"]
+    done = subprocess.run(
+        [*command, "--out", str(out)], capture_output=True, text=True, timeout=150, check=False
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    report = json.loads(done.stdout)
+    assert report["seeds"] == 1 and report["failed"] == 0 and not report["interrupted"]
+    (run,) = report["runs"]
+    schedule = chaos_scenario(default_text(), "<embedded default>", 6, 4, 16.0)[0].faults.faults
+    assert run["faults"] == [f.kind for f in schedule] and run["robots"] == 4
+    events = traces.read(run["trace"])
+    assert traces.check(events) == []
+    crashed = [f.robot for f in schedule if f.kind == "crash"]
+    assert crashed and [e["robot"] for e in events if e["event"] == "robot_crashed"] == crashed
+    assert [e["robot"] for e in events if e["event"] == "robot_restarted"] == crashed
+    assert {"partition", "heal", "flap"} <= {e["event"] for e in events if e.get("scheduled")}

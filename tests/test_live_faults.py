@@ -2,14 +2,19 @@
 
 ``LiveFaults`` is stepped here with made-up elapsed times: no processes, no
 sockets; what it says to signal and what it puts in ``net.json`` is checked
-against the schedule's semantics (``netsim.faults``).
+against the schedule's semantics (``netsim.faults``).  The live campaign's
+scenarios (``swarm.live_campaign.chaos_scenario``) are checked without running
+them; one seed runs live in ``tests/test_live.py``.
 """
 
 from __future__ import annotations
 
+from importlib import resources
+
 import pytest
 
 from netsim.faults import FaultSchedule
+from swarm.live_campaign import HEAL_FRACTION, chaos_scenario
 from swarm.live_faults import LiveFaults
 
 ROBOTS = ["r0", "r1", "r2"]
@@ -72,3 +77,21 @@ def test_flaps_follow_their_period_and_bursts_add_loss_per_link():
     assert live.net()["blocked"] == [], "up during the second period"
     live.step(5.5)
     assert live.net()["blocked"] == [["r0", "r1"]] and live.net()["extra_loss"] == []
+
+
+def test_a_live_campaign_seed_is_the_scenario_with_its_own_random_schedule():
+    """Same seed, same schedule; another seed, another; the roster is cut as
+    ``swarm run --robots`` cuts it, the run lasts the duration asked, the scenario's
+    own faults are gone and every disruption is lifted with time left to recover."""
+    text = resources.files("swarm").joinpath("default.toml").read_text(encoding="utf-8")
+    text += '\n[[faults]]\nat = 1.0\nkind = "crash"\nrobot = "arm-1"\n'
+    first, chaos = chaos_scenario(text, "default", 6, 4, 16.0)
+    again, _ = chaos_scenario(text, "default", 6, 4, 16.0)
+    other, _ = chaos_scenario(text, "default", 7, 4, 16.0)
+    assert first.faults == again.faults != other.faults
+    assert [r.id for r in first.robots] == ["amr-1", "amr-2", "amr-3", "drone-1"]
+    assert first.duration_s == 16.0 and "arm-1" not in chaos
+    assert {f.robot for f in first.faults.faults} <= {None, *(r.id for r in first.robots)}
+    assert 0 < first.faults.last_heal_at <= HEAL_FRACTION * 16.0
+    everyone, _ = chaos_scenario(text, "default", 6, None, 16.0)
+    assert len(everyone.robots) == 5, "no --robots: the scenario's roster as listed"
