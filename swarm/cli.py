@@ -373,20 +373,24 @@ def _faults_live(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report))
     else:
-        print(
-            f"{report['seeds']} live seeds from {report['first_seed']}: {report['failed']} "
-            f"failed, {report['tasks_completed']} tasks completed, {report['wall_s']:.0f} s"
-        )
-        for failure in report["failures"]:
-            for problem in failure["problems"]:
-                print(f"  seed {failure['seed']}: VIOLATION {problem}")
-            for robot, code in failure["exit_codes"].items():
-                print(f"  seed {failure['seed']}: {robot} exited {code}")
-            print(f"    trace: {failure['trace']}  replay: {failure['replay']}")
+        _print_live_report(report)
     if report["interrupted"]:
         print("swarm faults: interrupted; every process it started is stopped", file=sys.stderr)
         return EXIT_INTERRUPTED
     return 1 if report["failed"] else 0
+
+
+def _print_live_report(report: dict[str, Any]) -> None:
+    print(
+        f"{report['seeds']} live seeds from {report['first_seed']}: {report['failed']} "
+        f"failed, {report['tasks_completed']} tasks completed, {report['wall_s']:.0f} s"
+    )
+    for failure in report["failures"]:
+        for problem in failure["problems"]:
+            print(f"  seed {failure['seed']}: VIOLATION {problem}")
+        for robot, code in failure["exit_codes"].items():
+            print(f"  seed {failure['seed']}: {robot} exited {code}")
+        print(f"    trace: {failure['trace']}  replay: {failure['replay']}")
 
 
 def _run(args: argparse.Namespace) -> int:
