@@ -181,7 +181,8 @@ def _faults(args: argparse.Namespace) -> int:
 def _control_commands(sub: Any) -> None:
     """status, net partition|heal|loss, kill, pause, resume, estop (live swarms)."""
     status = sub.add_parser("status", help="fleet health of the running swarm")
-    status.set_defaults(handler=lambda a: _control(a, {"cmd": "status"}))
+    status.add_argument("--json", action="store_true", help="the launcher's reply as JSON")
+    status.set_defaults(handler=_status)
     net = sub.add_parser("net", help="change the running swarm's network")
     net.add_argument("action", choices=("partition", "heal", "loss"))
     net.add_argument("words", nargs="*", help="partition: r0,r1 / r2,r3 ; loss: P")
@@ -222,9 +223,26 @@ def _net(args: argparse.Namespace) -> int:
 
 
 def _control(args: argparse.Namespace, message: dict[str, Any]) -> int:
-    """Send one command to the swarm; print the status, or "ok" once it is done."""
-    reply = _request(args, message)
-    print(json.dumps(reply, indent=1) if message["cmd"] == "status" else "ok")
+    """Send one command to the swarm; print "ok" once it is done."""
+    _request(args, message)
+    print("ok")
+    return 0
+
+
+def _status(args: argparse.Namespace) -> int:
+    """The fleet's health: a table and a line, or with ``--json`` the launcher's reply."""
+    reply = _request(args, {"cmd": "status"})
+    if args.json:
+        print(json.dumps(reply))
+    else:
+        from rich.console import Console
+
+        from swarm.dashboard import status_view
+
+        console = Console()
+        if not console.is_terminal:  # a pipe or a file: no terminal width to keep to
+            console = Console(width=200)
+        console.print(status_view(reply))
     return 0
 
 

@@ -160,8 +160,8 @@ def fleet_summary(
 
 
 # -- drawing -----------------------------------------------------------------------------
-def table(statuses: Mapping[str, Status], remaining: float) -> Table:
-    view = Table(title=f"swarm — live ({max(0.0, remaining):.0f} s left)")
+def table(statuses: Mapping[str, Status], title: str) -> Table:
+    view = Table(title=title)
     for column in ROBOT_COLUMNS:
         view.add_column(column)
     for robot, s in sorted(statuses.items()):
@@ -176,9 +176,9 @@ def robot_row(robot: str, s: Status) -> list[str]:
         robot,
         str(s.get("health", "-")),
         "-" if battery is None else f"{float(battery):.0f}%",
-        str(s.get("role")),
-        str(s.get("term")),
-        str(s.get("leader")),
+        _cell(s.get("role")),
+        _cell(s.get("term")),
+        _cell(s.get("leader")),
         str(s.get("task") or "-"),
         " ".join(s.get("path", [])) or "-",
         str(s.get("applied")),
@@ -187,14 +187,22 @@ def robot_row(robot: str, s: Status) -> list[str]:
     ]
 
 
+def _cell(value: Any) -> str:
+    return "-" if value is None else str(value)
+
+
 def watch(run: Any, end: float) -> None:
     console, rate = Console(), SendRate()
-    with Live(table({}, end - time.time()), console=console, refresh_per_second=4) as live:
+    with Live(table({}, _left(end)), console=console, refresh_per_second=4) as live:
         while time.time() < end and any(p.poll() is None for p in run.procs.values()):
             statuses = run.statuses()
             summary = _summary(run, statuses, rate)
-            live.update(Group(table(statuses, end - time.time()), Text(summary.line())))
+            live.update(Group(table(statuses, _left(end)), Text(summary.line())))
             run.control.serve(0.5)
+
+
+def _left(end: float) -> str:
+    return f"swarm — live ({max(0.0, end - time.time()):.0f} s left)"
 
 
 def _summary(run: Any, statuses: Mapping[str, Status], rate: SendRate) -> FleetSummary:
@@ -202,3 +210,16 @@ def _summary(run: Any, statuses: Mapping[str, Status], rate: SendRate) -> FleetS
     arrived = sum(1 for t in run.scenario.tasks if t.arrival <= now - run.epoch)
     events = read_events(run.run / "trace")
     return fleet_summary(statuses, events, arrived, rate.update(now, statuses))
+
+
+def status_view(reply: Mapping[str, Any]) -> Group:
+    """``swarm status``: the dashboard's robot table and the fleet's health line
+    (``swarm.control.fleet_health``): leader and term, robots by health, the ledger's
+    task counts and the orphaned tasks."""
+    health = ", ".join(f"{n} {state}" for state, n in sorted(reply["health"].items()))
+    tasks = " / ".join(f"{int(reply['tasks'].get(k, 0))} {k}" for k in ("open", "claimed", "done"))
+    line = (
+        f"leader {reply['leader'] or 'none'}, term {reply['term']} | {health or 'no robots'} | "
+        f"tasks {tasks} | orphaned: {', '.join(reply['orphaned']) or 'none'}"
+    )
+    return Group(table(reply["robots"], f"swarm at {reply['run']}"), Text(line))

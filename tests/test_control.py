@@ -161,3 +161,40 @@ def test_a_command_the_launcher_refuses_exits_2_with_its_reason(tmp_path, capsys
         launcher.close()
     out, err = capsys.readouterr()
     assert (out, err) == ("", "swarm: kill: unknown robot 'r9'\n")
+
+
+def test_swarm_status_prints_a_table_and_the_fleet_line_or_the_reply_as_json(tmp_path, capsys):
+    robots = {
+        "r0": status(
+            "operational",
+            40,
+            "r1",
+            3,
+            battery=71.6,
+            role="follower",
+            task="a",
+            path=["a", "b"],
+            counts={"sent": 9, "dropped:loss": 2},
+            tasks={"open": 2, "claimed": 1, "done": 4},
+            claims=[["a", "r0"], ["c", "r2"]],
+        ),
+        "r1": status("operational", 39, "r1", 3, role="leader", tasks={}, claims=[]),
+        "r2": status("failed", 30, "r1", 2),
+    }
+    reply = {"ok": True, **fleet_health(robots), "run": str(tmp_path)}
+    launcher = FakeLauncher(tmp_path, reply, limit=2)
+    try:
+        assert main(["status", "--run", str(tmp_path)]) == 0
+        table = capsys.readouterr().out
+        assert main(["status", "--run", str(tmp_path), "--json"]) == 0
+        as_json = capsys.readouterr().out
+    finally:
+        launcher.close()
+    assert json.loads(as_json) == reply
+    row = next(line for line in table.splitlines() if " r0 " in line)
+    assert all(cell in row for cell in ("operational", "72%", "follower", "a b", "loss 2"))
+    assert any(" r2 " in line and "failed" in line for line in table.splitlines())
+    assert (
+        "leader r1, term 3 | 1 failed, 2 operational | tasks 2 open / 1 claimed / 4 done | "
+        "orphaned: c"
+    ) in " ".join(table.split())

@@ -57,6 +57,7 @@ def test_a_robot_row_shows_health_battery_and_drops_by_reason():
 def test_a_robot_without_status_fields_shows_dashes():
     row = dict(zip(ROBOT_COLUMNS, robot_row("r9", {})))
     assert row["health"] == row["battery"] == row["executing"] == row["drops"] == "-"
+    assert row["role"] == row["term"] == row["leader"] == "-", "not the word None"
 
 
 def test_task_counts_come_from_the_most_applied_replicas_ledger_field():
