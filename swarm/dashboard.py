@@ -131,14 +131,22 @@ class FleetSummary:
     drops: dict[str, int]
 
     def line(self) -> str:
-        health = ", ".join(f"{n} {state}" for state, n in sorted(self.health.items()))
-        tasks = " / ".join(f"{self.tasks[k]} {k}" for k in ("open", "claimed", "done"))
         rate = "-" if self.messages_per_s is None else f"{self.messages_per_s:.0f}"
         dropped = ", ".join(f"{k} {n}" for k, n in self.drops.items()) or "none"
         return (
-            f"fleet: {health or 'no robots yet'} | tasks {tasks} | "
-            f"{self.sent} sent, {rate} msg/s | drops: {dropped}"
+            f"fleet: {health_text(self.health) or 'no robots yet'} | "
+            f"tasks {tasks_text(self.tasks)} | {self.sent} sent, {rate} msg/s | drops: {dropped}"
         )
+
+
+def health_text(health: Mapping[str, int]) -> str:
+    """``{"operational": 4, "failed": 1}`` -> ``"1 failed, 4 operational"``."""
+    return ", ".join(f"{n} {state}" for state, n in sorted(health.items()))
+
+
+def tasks_text(tasks: Mapping[str, int]) -> str:
+    """``"2 open / 1 claimed / 4 done"`` (a count the mapping lacks is 0)."""
+    return " / ".join(f"{int(tasks.get(k, 0))} {k}" for k in ("open", "claimed", "done"))
 
 
 def fleet_summary(
@@ -216,10 +224,9 @@ def status_view(reply: Mapping[str, Any]) -> Group:
     """``swarm status``: the dashboard's robot table and the fleet's health line
     (``swarm.control.fleet_health``): leader and term, robots by health, the ledger's
     task counts and the orphaned tasks."""
-    health = ", ".join(f"{n} {state}" for state, n in sorted(reply["health"].items()))
-    tasks = " / ".join(f"{int(reply['tasks'].get(k, 0))} {k}" for k in ("open", "claimed", "done"))
     line = (
-        f"leader {reply['leader'] or 'none'}, term {reply['term']} | {health or 'no robots'} | "
-        f"tasks {tasks} | orphaned: {', '.join(reply['orphaned']) or 'none'}"
+        f"leader {reply['leader'] or 'none'}, term {reply['term']} | "
+        f"{health_text(reply['health']) or 'no robots'} | tasks {tasks_text(reply['tasks'])} | "
+        f"orphaned: {', '.join(reply['orphaned']) or 'none'}"
     )
     return Group(table(reply["robots"], f"swarm at {reply['run']}"), Text(line))
