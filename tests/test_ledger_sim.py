@@ -134,7 +134,7 @@ def test_same_seed_same_campaign_outcome():
 
 @pytest.mark.slow
 def test_a_thousand_random_fault_schedules_without_a_violation():
-    """CI's campaign: 1,000 seeds, every checker after every event (~5 min on 2 cores)."""
+    """CI's campaign: 1,000 seeds, every checker after every event (~2 min on 2 cores)."""
     done = subprocess.run(
         [sys.executable, "-m", "swarm.cli", "faults", "--sim", "--seeds", "1000", "--json"],
         capture_output=True,
