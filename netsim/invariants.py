@@ -83,7 +83,9 @@ class RaftChecker:
     rests on a property this checker has itself verified -- the digest chain only
     ever grows, a leader's log only grows in its term (append-only, checked first)
     -- so its verdicts are those of checking everything every time
-    (``tests/test_invariants.py`` compares the two on random histories)."""
+    (``tests/test_invariants.py`` compares the two on random histories).  Positions
+    are read as indices (entry k of a log holds index first + k): ``RaftLog`` keeps
+    its entries without gaps by construction, and the checker relies on that."""
 
     leaders: dict[int, str] = field(default_factory=dict)
     leader_logs: dict[tuple[str, int], tuple[Entry, ...]] = field(default_factory=dict)
