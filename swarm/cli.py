@@ -291,12 +291,13 @@ def _check(args: argparse.Namespace) -> int:
 def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
     from pathlib import Path
 
-    from swarm.launch import launch
+    from swarm.launch import check_floor, launch
     from swarm.submit import read_tasks
 
     duration = args.duration or scenario.duration_s
     if not duration > 0:
         raise UsageError(f"--duration: expected a positive number of seconds, got {duration}")
+    check_floor(scenario)  # refused before it says what it will run
     if not args.json:
         print(
             f"swarm run: '{scenario.name}': {len(scenario.robots)} robot processes over ZeroMQ "
@@ -329,6 +330,12 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
     if summary["interrupted"]:
         print("swarm run: interrupted; every process it started is stopped", file=sys.stderr)
         return EXIT_INTERRUPTED
+    if summary["world_failed"]:
+        print(
+            f"swarm run: {summary['world_failed']} (run directory {summary['run_dir']})",
+            file=sys.stderr,
+        )
+        return 1
     return 0 if summary["violations"] == 0 else 1
 
 
@@ -406,6 +413,8 @@ def _print_live_report(report: dict[str, Any]) -> None:
     for failure in report["failures"]:
         for problem in failure["problems"]:
             print(f"  seed {failure['seed']}: VIOLATION {problem}")
+        if failure["world_failed"]:
+            print(f"  seed {failure['seed']}: {failure['world_failed']}")
         for robot, code in failure["exit_codes"].items():
             print(f"  seed {failure['seed']}: {robot} exited {code}")
         print(f"    trace: {failure['trace']}  replay: {failure['replay']}")

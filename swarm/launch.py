@@ -17,6 +17,14 @@ returns the summary: ``tasks_completed``, ``tasks_total``,
 ``claim_latency_s`` {p50, p95}, ``messages``, ``violations``, ``trace`` -- and
 ``tasks_claimed`` (tasks with a committed claim: on a large floor and a short
 run most are still being driven to or worked on when it ends).
+
+A run on the floor is refused before anything starts if the floor cannot
+hold it (``check_floor``): every robot must stand, and every task lie, where
+the floor's roadmap lets a robot's centre be -- the world process would
+otherwise fail at once and leave the agents waiting for it.  If the world
+process still ends before the run does, the run stops there and says so
+(``world_failed``: its exit code and the last line of its log), rather than
+finishing with nobody moving and nothing to check.
 """
 
 from __future__ import annotations
@@ -59,6 +67,8 @@ class Launch:
         slots: int | None = None,
     ) -> None:
         self.scenario, self.duration = scenario.streamed(duration_s), duration_s
+        if world:
+            check_floor(scenario)  # as written (not streamed), before anything is made
         self.timed_tasks = sorted(tasks or [], key=lambda t: _arrival(t))
         """``--tasks FILE`` entries not yet submitted, by ``arrival_s``."""
         self.slots = max(DEFAULT_SLOTS, len(self.timed_tasks)) if slots is None else slots
@@ -79,6 +89,8 @@ class Launch:
         (self.run / "config.json").write_text(json.dumps(config))
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self.floor: subprocess.Popen[bytes] | None = None
+        self.world_failed: str | None = None
+        """Why the world process ended before the run did (None: it did not)."""
         self.control = Control(self)
 
     def start(self) -> None:
@@ -107,7 +119,23 @@ class Launch:
 
             watch(self, end)
         while time.time() < end and any(p.poll() is None for p in self.procs.values()):
+            if self._world_ended_early():
+                self.world_failed = self._world_failure()
+                return
             self.control.serve(0.2)
+
+    def _world_ended_early(self) -> bool:
+        """Has the world process failed, or ended before the run's end?  (It ends by
+        itself at ``epoch + duration``, by the same clock; the launcher waits a second
+        longer for the agents.)"""
+        code = self.floor.poll() if self.floor is not None else None
+        return code is not None and (code != 0 or time.time() < self.epoch + self.duration)
+
+    def _world_failure(self) -> str:
+        assert self.floor is not None
+        lines = (self.run / "world.log").read_text(errors="replace").strip().splitlines()
+        last = lines[-1] if lines else "(its log is empty)"
+        return f"the world process exited {self.floor.returncode} during the run: {last}"
 
     def due_tasks(self) -> list[Any]:
         """``--tasks FILE`` entries whose ``arrival_s`` has come (taken off the list)."""
@@ -189,6 +217,7 @@ class Launch:
             "trace": str(trace_path),
             "run_dir": str(self.run),
             "exit_codes": {r: p.returncode for r, p in self.procs.items()},
+            "world_failed": self.world_failed,
         }
 
 
@@ -214,6 +243,20 @@ def launch(
     finally:
         run.stop()
     return {**run.summary(trace_path), "interrupted": interrupted}
+
+
+def check_floor(scenario: Scenario) -> None:
+    """UsageError, naming the scenario and the field, unless every robot stands and every
+    task lies where the floor's roadmap lets a robot's centre be (inside the walls by a
+    robot radius, clear of the obstacles): what the world process requires of robots,
+    and ``swarm submit`` of tasks."""
+    from swarm.world import Roadmap  # pymunk: only where a floor is checked
+
+    roadmap = Roadmap(scenario.world)
+    for n, robot in enumerate(scenario.robots):
+        roadmap.check(robot.position, f"{scenario.source}: robots[{n}] ({robot.id}).position")
+    for n, task in enumerate(scenario.tasks):
+        roadmap.check(task.position, f"{scenario.source}: tasks[{n}] ({task.id}).position")
 
 
 def _wait_all(procs: Sequence[subprocess.Popen[bytes]], deadline: float) -> None:

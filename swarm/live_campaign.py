@@ -63,10 +63,13 @@ class LiveOutcome:
     exit_codes: dict[str, int | None]
     tasks_completed: int
     trace: str
+    world_failed: str | None = None
+    """Why the world process ended before the run did (``swarm.launch``), if it did."""
 
     @property
     def failed(self) -> bool:
-        return bool(self.problems) or any(code != 0 for code in self.exit_codes.values())
+        codes = self.exit_codes.values()
+        return bool(self.problems) or self.world_failed is not None or any(c != 0 for c in codes)
 
 
 def chaos_scenario(
@@ -107,6 +110,7 @@ def run_live_seed(
         exit_codes=summary["exit_codes"],
         tasks_completed=summary["tasks_completed"],
         trace=str(trace),
+        world_failed=summary["world_failed"],
     )
     return outcome, bool(summary["interrupted"])
 
@@ -143,6 +147,7 @@ def live_campaign(
                 "seed": o.seed,
                 "problems": list(o.problems),
                 "exit_codes": {r: c for r, c in o.exit_codes.items() if c != 0},
+                "world_failed": o.world_failed,
                 "trace": o.trace,
                 "replay": f"{replay} --seed {o.seed} --seeds 1",
             }

@@ -343,3 +343,54 @@ def test_a_bad_seed_or_worker_count_exits_2_with_one_line(
 ) -> None:
     code, out, err = run(capsys, *argv)
     assert (code, out, err) == (2, "", f"swarm: {message}\n")
+
+
+def warehouse_with(tmp_path: Path, old: str, new: str) -> Path:
+    """The warehouse with one position line replaced."""
+    text = WAREHOUSE.read_text(encoding="utf-8")
+    assert text.count(old) == 1
+    path = tmp_path / "moved.toml"
+    path.write_text(text.replace(old, new), encoding="utf-8")
+    return path
+
+
+@pytest.mark.parametrize(
+    ("scenario", "field"),
+    [
+        pytest.param(SCENARIOS / "lossy-partition.toml", "robots[0] (r0).position", id="sim-only"),
+        pytest.param(SCENARIOS / "demo.toml", "robots[0] (r0).position", id="demo"),
+        pytest.param(
+            ("position = [30.4, 11.1]", "position = [11.0, 12.0]"),
+            "tasks[0] (t00).position",
+            id="task-in-a-rack",
+        ),
+    ],
+)
+def test_a_live_run_the_floor_cannot_hold_is_refused_before_anything_starts(
+    tmp_path: Path, scenario: Path | tuple[str, str], field: str
+) -> None:
+    """Robots standing on or beyond the walls, or a task inside an obstacle: the world
+    process would fail at once and leave the agents waiting.  Refused in one line,
+    exit 2, with no run directory made and no process started -- for swarm run and
+    for the live campaign."""
+    path = warehouse_with(tmp_path, *scenario) if isinstance(scenario, tuple) else scenario
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    env = {**os.environ, "TMPDIR": str(runs), "SWARM_HOME": str(tmp_path / "home")}
+    for argv in (["run", str(path)], ["faults", "--live", "--scenario", str(path)]):
+        done = subprocess.run(
+            [sys.executable, "-m", "swarm.cli", *argv, "--out", str(tmp_path / "out")]
+            if argv[0] == "faults"
+            else [sys.executable, "-m", "swarm.cli", *argv],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env=env,
+            check=False,
+        )
+        assert done.returncode == 2, done.stderr
+        assert done.stdout == ""
+        assert done.stderr.count("\n") == 1
+        assert f"{field}: " in done.stderr
+        assert "off the floor" in done.stderr or "inside obstacle" in done.stderr
+        assert list(runs.iterdir()) == []

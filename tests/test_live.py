@@ -304,3 +304,28 @@ def test_swarm_faults_live_plays_a_random_schedule_and_checks_its_trace(tmp_path
     assert crashed and [e["robot"] for e in events if e["event"] == "robot_crashed"] == crashed
     assert [e["robot"] for e in events if e["event"] == "robot_restarted"] == crashed
     assert {"partition", "heal", "flap"} <= {e["event"] for e in events if e.get("scheduled")}
+
+
+class BrokenWorldLaunch(Launch):
+    """A run whose world process fails the moment it starts."""
+
+    def start(self) -> None:
+        self.floor = self._spawn("world", "swarm.no_such_world")
+        for robot in self.scenario.robots:
+            self.respawn(robot.id)
+
+
+def test_a_world_process_that_dies_ends_the_run_and_says_why(tmp_path):
+    """The agents would wait for the floor's endpoints until their deadline and the run
+    would end with nobody moving; the launcher stops it as soon as the world is gone."""
+    text = default_text()
+    scenario = loads(text, "<embedded default>")
+    run = BrokenWorldLaunch(scenario, text, 20.0, scenario.seed)
+    began = time.monotonic()
+    run.start()
+    summary = finish(run, tmp_path)
+    assert time.monotonic() - began < 15.0, "the run did not stop when its world died"
+    assert summary["world_failed"] is not None
+    assert "exited 1 during the run" in summary["world_failed"]
+    assert "No module named swarm.no_such_world" in summary["world_failed"]
+    assert run.floor is not None and run.floor.returncode == 1
