@@ -19,7 +19,7 @@ returns the summary: ``tasks_completed``, ``tasks_total``,
 run most are still being driven to or worked on when it ends).
 
 A run on the floor is refused before anything starts if the floor cannot
-hold it (``check_floor``): every robot must stand, and every task lie, where
+hold it (``check_floor``): every robot must stand, and every task and dock lie, where
 the floor's roadmap lets a robot's centre be -- the world process would
 otherwise fail at once and leave the agents waiting for it.  If the world
 process still ends before the run does, the run stops there and says so
@@ -246,10 +246,10 @@ def launch(
 
 
 def check_floor(scenario: Scenario) -> None:
-    """UsageError, naming the scenario and the field, unless every robot stands and every
-    task lies where the floor's roadmap lets a robot's centre be (inside the walls by a
-    robot radius, clear of the obstacles): what the world process requires of robots,
-    and ``swarm submit`` of tasks."""
+    """UsageError, naming the scenario and the field, unless every robot stands, and every
+    task and dock lies, where the floor's roadmap lets a robot's centre be (inside the
+    walls by a robot radius, clear of the obstacles): what the world process requires
+    of robots, ``swarm submit`` of tasks, and a robot that must reach a dock to charge."""
     from swarm.world import Roadmap  # pymunk: only where a floor is checked
 
     roadmap = Roadmap(scenario.world)
@@ -257,6 +257,8 @@ def check_floor(scenario: Scenario) -> None:
         roadmap.check(robot.position, f"{scenario.source}: robots[{n}] ({robot.id}).position")
     for n, task in enumerate(scenario.tasks):
         roadmap.check(task.position, f"{scenario.source}: tasks[{n}] ({task.id}).position")
+    for n, dock in enumerate(scenario.world.docks):
+        roadmap.check(dock, f"{scenario.source}: world.docks[{n}]")
 
 
 def _wait_all(procs: Sequence[subprocess.Popen[bytes]], deadline: float) -> None:

@@ -364,13 +364,19 @@ def warehouse_with(tmp_path: Path, old: str, new: str) -> Path:
             "tasks[0] (t00).position",
             id="task-in-a-rack",
         ),
+        pytest.param(
+            ("docks = [[1.0, 1.0], [39.0, 1.0]]", "docks = [[1.0, 1.0], [27.0, 9.0]]"),
+            "world.docks[1]",
+            id="dock-in-a-rack",
+        ),
     ],
 )
 def test_a_live_run_the_floor_cannot_hold_is_refused_before_anything_starts(
     tmp_path: Path, scenario: Path | tuple[str, str], field: str
 ) -> None:
-    """Robots standing on or beyond the walls, or a task inside an obstacle: the world
-    process would fail at once and leave the agents waiting.  Refused in one line,
+    """Robots standing on or beyond the walls, a task or dock inside an obstacle: the
+    world process would fail at once and leave the agents waiting, or robots would
+    never reach the task or the dock.  Refused in one line,
     exit 2, with no run directory made and no process started -- for swarm run and
     for the live campaign."""
     path = warehouse_with(tmp_path, *scenario) if isinstance(scenario, tuple) else scenario
