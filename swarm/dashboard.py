@@ -202,7 +202,7 @@ def _cell(value: Any) -> str:
 def watch(run: Any, end: float) -> None:
     console, rate = Console(), SendRate()
     with Live(table({}, _left(end)), console=console, refresh_per_second=4) as live:
-        while time.time() < end and any(p.poll() is None for p in run.procs.values()):
+        while run.running(end):
             statuses = run.statuses()
             summary = _summary(run, statuses, rate)
             live.update(Group(table(statuses, _left(end)), Text(summary.line())))

@@ -118,11 +118,16 @@ class Launch:
             from swarm.dashboard import watch
 
             watch(self, end)
-        while time.time() < end and any(p.poll() is None for p in self.procs.values()):
-            if self._world_ended_early():
-                self.world_failed = self._world_failure()
-                return
+        while self.running(end):
             self.control.serve(0.2)
+
+    def running(self, end: float) -> bool:
+        """Is the run still on: before ``end``, an agent alive, and the world process
+        (if any) not ended early -- when it has, ``world_failed`` says why."""
+        if self.world_failed is None and self._world_ended_early():
+            self.world_failed = self._world_failure()
+        alive = any(p.poll() is None for p in self.procs.values())
+        return self.world_failed is None and time.time() < end and alive
 
     def _world_ended_early(self) -> bool:
         """Has the world process failed, or ended before the run's end?  (It ends by

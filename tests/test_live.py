@@ -34,9 +34,9 @@ def default_run(duration: float) -> Launch:
     return Launch(scenario, text, duration, scenario.seed)
 
 
-def finish(run: Launch, tmp_path: Path) -> dict:
+def finish(run: Launch, tmp_path: Path, show: bool = False) -> dict:
     try:
-        run.wait(show=False)
+        run.wait(show=show)
     finally:
         run.stop()
     summary = run.summary(tmp_path / "trace.jsonl")
@@ -315,15 +315,17 @@ class BrokenWorldLaunch(Launch):
             self.respawn(robot.id)
 
 
-def test_a_world_process_that_dies_ends_the_run_and_says_why(tmp_path):
+@pytest.mark.parametrize("show", [False, True], ids=["json", "dashboard"])
+def test_a_world_process_that_dies_ends_the_run_and_says_why(tmp_path, show):
     """The agents would wait for the floor's endpoints until their deadline and the run
-    would end with nobody moving; the launcher stops it as soon as the world is gone."""
+    would end with nobody moving; the launcher stops it as soon as the world is gone,
+    with or without the live dashboard."""
     text = default_text()
     scenario = loads(text, "<embedded default>")
     run = BrokenWorldLaunch(scenario, text, 20.0, scenario.seed)
     began = time.monotonic()
     run.start()
-    summary = finish(run, tmp_path)
+    summary = finish(run, tmp_path, show=show)
     assert time.monotonic() - began < 15.0, "the run did not stop when its world died"
     assert summary["world_failed"] is not None
     assert "exited 1 during the run" in summary["world_failed"]
