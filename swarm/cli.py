@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import sys
 from collections.abc import Sequence
@@ -294,10 +295,9 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
     from swarm.launch import check_floor, launch
     from swarm.submit import read_tasks
 
-    duration = args.duration or scenario.duration_s
-    if not duration > 0:
-        raise UsageError(f"--duration: expected a positive number of seconds, got {duration}")
+    duration = _seconds_of_run(scenario.duration_s if args.duration is None else args.duration)
     check_floor(scenario)  # refused before it says what it will run
+    tasks = read_tasks(args.tasks, timed=True) if args.tasks else None
     if not args.json:
         print(
             f"swarm run: '{scenario.name}': {len(scenario.robots)} robot processes over ZeroMQ "
@@ -311,7 +311,7 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
         duration_s=duration,
         trace_path=Path(args.trace),
         show=not args.json,
-        tasks=read_tasks(args.tasks, timed=True) if args.tasks else None,
+        tasks=tasks,
     )
     if args.json:
         print(json.dumps(summary))
@@ -339,6 +339,13 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
     return 0 if summary["violations"] == 0 else 1
 
 
+def _seconds_of_run(duration: float) -> float:
+    """``--duration`` of a live run: positive and finite (0 is refused, not taken as unset)."""
+    if not (math.isfinite(duration) and duration > 0):
+        raise UsageError(f"--duration: expected a positive number of seconds, got {duration}")
+    return duration
+
+
 def _interrupted(signum: int, frame: Any) -> None:
     """Ctrl-C or SIGTERM on the launcher: stop the swarm the way Ctrl-C does."""
     raise KeyboardInterrupt
@@ -363,9 +370,7 @@ def _faults_live(args: argparse.Namespace) -> int:
     for flag in ("plant", "workers", "trace"):
         if getattr(args, flag) is not None:
             raise UsageError(f"--{flag}: only with --sim")
-    duration = DEFAULT_DURATION_S if args.duration is None else args.duration
-    if not duration > 0:
-        raise UsageError(f"--duration: expected a positive number of seconds, got {duration}")
+    duration = _seconds_of_run(DEFAULT_DURATION_S if args.duration is None else args.duration)
     scenario, text = _read_scenario(args.scenario)
     replay = " ".join(
         ["swarm faults --live"]

@@ -336,6 +336,26 @@ def test_the_run_summary_gives_latencies_to_the_millisecond():
             "--duration: expected a positive number of seconds, got 0.0",
             id="faults-live-duration",
         ),
+        pytest.param(
+            ["faults", "--live", "--duration", "inf"],
+            "--duration: expected a positive number of seconds, got inf",
+            id="faults-live-duration-inf",
+        ),
+        pytest.param(
+            ["run", "--duration", "0"],
+            "--duration: expected a positive number of seconds, got 0.0",
+            id="run-duration-zero",
+        ),
+        pytest.param(
+            ["run", "--duration", "inf"],
+            "--duration: expected a positive number of seconds, got inf",
+            id="run-duration-inf",
+        ),
+        pytest.param(
+            ["run", "--tasks", "/nonexistent/tasks.json"],
+            "/nonexistent/tasks.json: cannot read: No such file or directory",
+            id="run-tasks-missing",
+        ),
     ],
 )
 def test_a_bad_seed_or_worker_count_exits_2_with_one_line(
