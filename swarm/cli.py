@@ -149,9 +149,7 @@ def _faults(args: argparse.Namespace) -> int:
         raise UsageError(f"--seed: expected a whole number >= 0, got {args.seed}")
     if args.live:
         return _faults_live(args)
-    for flag in ("scenario", "robots", "duration", "out"):
-        if getattr(args, flag) is not None:
-            raise UsageError(f"--{flag}: only with --live")
+    _only_with(args, ("scenario", "robots", "duration", "out"), "--live")
     args.seeds = 100 if args.seeds is None else args.seeds
     if args.trace:
         if args.seeds != 1:
@@ -303,8 +301,7 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
             f"swarm run: '{scenario.name}': {len(scenario.robots)} robot processes over ZeroMQ "
             f"on loopback and the pymunk floor for {duration:g} s."
         )
-    for sig in (signal.SIGINT, signal.SIGTERM):  # also when started with SIGINT ignored (&)
-        signal.signal(sig, _interrupted)
+    _stop_on_signals()
     summary = launch(
         scenario,
         text,
@@ -328,8 +325,7 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
         for problem in summary["problems"]:
             print(f"VIOLATION {problem}")
     if summary["interrupted"]:
-        print("swarm run: interrupted; every process it started is stopped", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return _stopped("swarm run")
     if summary["world_failed"]:
         print(
             f"swarm run: {summary['world_failed']} (run directory {summary['run_dir']})",
@@ -346,9 +342,27 @@ def _seconds_of_run(duration: float) -> float:
     return duration
 
 
+def _only_with(args: argparse.Namespace, flags: Sequence[str], mode: str) -> None:
+    """Refuse ``swarm faults`` flags that belong to the other ``mode``."""
+    for flag in flags:
+        if getattr(args, flag) is not None:
+            raise UsageError(f"--{flag}: only with {mode}")
+
+
+def _stop_on_signals() -> None:
+    """Ctrl-C or SIGTERM on the launcher stop a live run the way Ctrl-C does -- also
+    when it was started with SIGINT ignored (``&``)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _interrupted)
+
+
 def _interrupted(signum: int, frame: Any) -> None:
-    """Ctrl-C or SIGTERM on the launcher: stop the swarm the way Ctrl-C does."""
     raise KeyboardInterrupt
+
+
+def _stopped(command: str) -> int:
+    print(f"{command}: interrupted; every process it started is stopped", file=sys.stderr)
+    return EXIT_INTERRUPTED
 
 
 def _read_scenario(path: str | None) -> tuple[Any, str]:
@@ -367,9 +381,7 @@ def _faults_live(args: argparse.Namespace) -> int:
 
     from swarm.live_campaign import DEFAULT_DURATION_S, DEFAULT_SEEDS, LiveOutcome, live_campaign
 
-    for flag in ("plant", "workers", "trace"):
-        if getattr(args, flag) is not None:
-            raise UsageError(f"--{flag}: only with --sim")
+    _only_with(args, ("plant", "workers", "trace"), "--sim")
     duration = _seconds_of_run(DEFAULT_DURATION_S if args.duration is None else args.duration)
     scenario, text = _read_scenario(args.scenario)
     replay = " ".join(
@@ -388,8 +400,7 @@ def _faults_live(args: argparse.Namespace) -> int:
                 flush=True,
             )
 
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, _interrupted)
+    _stop_on_signals()
     report = live_campaign(
         text,
         scenario.source,
@@ -405,8 +416,7 @@ def _faults_live(args: argparse.Namespace) -> int:
     else:
         _print_live_report(report)
     if report["interrupted"]:
-        print("swarm faults: interrupted; every process it started is stopped", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return _stopped("swarm faults")
     return 1 if report["failed"] else 0
 
 

@@ -303,62 +303,41 @@ def test_the_run_summary_gives_latencies_to_the_millisecond():
     assert _seconds(None) == "-"
 
 
+DURATION = "--duration: expected a positive number of seconds, got "
+REFUSALS = {
+    "sim-seed": (
+        ["sim", str(SCENARIOS / "demo.toml"), "--seed", "-1"],
+        "seed: expected a whole number >= 0, got -1",
+    ),
+    "faults-seed": (
+        ["faults", "--sim", "--seed", "-1"],
+        "--seed: expected a whole number >= 0, got -1",
+    ),
+    "faults-workers": (
+        ["faults", "--sim", "--seeds", "2", "--workers", "0"],
+        "--workers: expected a positive count, got 0",
+    ),
+    "faults-live-plant": (
+        ["faults", "--live", "--plant", "claim_without_open_check"],
+        "--plant: only with --sim",
+    ),
+    "faults-sim-robots": (["faults", "--sim", "--robots", "3"], "--robots: only with --live"),
+    "faults-live-duration": (["faults", "--live", "--duration", "0"], DURATION + "0.0"),
+    "faults-live-duration-inf": (["faults", "--live", "--duration", "inf"], DURATION + "inf"),
+    "run-duration-zero": (["run", "--duration", "0"], DURATION + "0.0"),
+    "run-duration-inf": (["run", "--duration", "inf"], DURATION + "inf"),
+    "run-tasks-missing": (
+        ["run", "--tasks", "/nonexistent/tasks.json"],
+        "/nonexistent/tasks.json: cannot read: No such file or directory",
+    ),
+}
+"""Command lines refused before anything runs: id -> (argv, the one line of stderr)."""
+
+
 @pytest.mark.parametrize(
-    ("argv", "message"),
-    [
-        pytest.param(
-            ["sim", str(SCENARIOS / "demo.toml"), "--seed", "-1"],
-            "seed: expected a whole number >= 0, got -1",
-            id="sim-seed",
-        ),
-        pytest.param(
-            ["faults", "--sim", "--seed", "-1"],
-            "--seed: expected a whole number >= 0, got -1",
-            id="faults-seed",
-        ),
-        pytest.param(
-            ["faults", "--sim", "--seeds", "2", "--workers", "0"],
-            "--workers: expected a positive count, got 0",
-            id="faults-workers",
-        ),
-        pytest.param(
-            ["faults", "--live", "--plant", "claim_without_open_check"],
-            "--plant: only with --sim",
-            id="faults-live-plant",
-        ),
-        pytest.param(
-            ["faults", "--sim", "--robots", "3"],
-            "--robots: only with --live",
-            id="faults-sim-robots",
-        ),
-        pytest.param(
-            ["faults", "--live", "--duration", "0"],
-            "--duration: expected a positive number of seconds, got 0.0",
-            id="faults-live-duration",
-        ),
-        pytest.param(
-            ["faults", "--live", "--duration", "inf"],
-            "--duration: expected a positive number of seconds, got inf",
-            id="faults-live-duration-inf",
-        ),
-        pytest.param(
-            ["run", "--duration", "0"],
-            "--duration: expected a positive number of seconds, got 0.0",
-            id="run-duration-zero",
-        ),
-        pytest.param(
-            ["run", "--duration", "inf"],
-            "--duration: expected a positive number of seconds, got inf",
-            id="run-duration-inf",
-        ),
-        pytest.param(
-            ["run", "--tasks", "/nonexistent/tasks.json"],
-            "/nonexistent/tasks.json: cannot read: No such file or directory",
-            id="run-tasks-missing",
-        ),
-    ],
+    ("argv", "message"), [pytest.param(*case, id=name) for name, case in REFUSALS.items()]
 )
-def test_a_bad_seed_or_worker_count_exits_2_with_one_line(
+def test_a_bad_flag_exits_2_with_one_line(
     capsys: pytest.CaptureFixture[str], argv: list[str], message: str
 ) -> None:
     code, out, err = run(capsys, *argv)
