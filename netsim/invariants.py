@@ -228,35 +228,65 @@ def _common_prefix(a: tuple[Entry, ...], b: tuple[Entry, ...]) -> int:
 
 @dataclass
 class ExecutionChecker:
-    """No overlapping executions of one task; at most one committed completion."""
+    """No overlapping executions of one task; at most one committed completion.
+
+    A ``Violation`` leaves the checker's state whole: the execution that caused a
+    double execution is recorded as running, the first completion stays the one
+    later ones are compared with.  So checking can go on past a violation and still
+    see every later one (``violations``), each once: a robot re-announcing a task it
+    already executes makes no new overlap, and a second completion every replica
+    commits is one violation, not one per replica."""
 
     running: dict[str, dict[str, tuple[float, Any]]] = field(default_factory=dict)
     completions: dict[str, Any] = field(default_factory=dict)
+    reported: set[tuple[str, Any]] = field(default_factory=set)
+    """(task, token) of each other completion already reported."""
 
     def feed(self, events: Iterable[Mapping[str, Any]]) -> None:
+        """Raise at the first violation (the events after it are not read)."""
         for event in events:
             self._event(event)
+
+    def violations(self, events: Iterable[Mapping[str, Any]]) -> list[Violation]:
+        """Every violation in ``events``, in order, reading on past each."""
+        found = []
+        for event in events:
+            try:
+                self._event(event)
+            except Violation as exc:
+                found.append(exc)
+        return found
 
     def _event(self, e: Mapping[str, Any]) -> None:
         kind, robot = e["event"], str(e.get("robot"))
         if kind == "task_started":
-            others = {r: v for r, v in self.running.get(e["task"], {}).items() if r != robot}
-            if others:
-                who = ", ".join(f"{r} (token {tok}, since {t:g})" for r, (t, tok) in others.items())
-                raise Violation(
-                    "double execution",
-                    f"{robot} started {e['task']} (token {e['token']}) at {e['t']:g} "
-                    f"while {who} executes it",
-                )
-            self.running.setdefault(e["task"], {})[robot] = (e["t"], e["token"])
+            holders = self.running.setdefault(e["task"], {})
+            others = {r: v for r, v in holders.items() if r != robot}
+            again = robot in holders  # already executing: no overlap it did not make before
+            holders[robot] = (e["t"], e["token"])
+            if others and not again:
+                raise _double_execution(e, robot, others)
         elif kind in ENDS:
             self.running.get(e["task"], {}).pop(robot, None)
         elif kind in STOPS:
             for holders in self.running.values():
                 holders.pop(robot, None)
         elif kind == "completion_committed":
-            first = self.completions.get(e["task"])
-            if first is not None and first != e["token"]:
-                detail = f"{e['task']} completed with tokens {first} and {e['token']}"
-                raise Violation("double completion", detail)
-            self.completions[e["task"]] = e["token"]
+            task, token = e["task"], e["token"]
+            first = self.completions.setdefault(task, token)
+            if first != token and (task, token) not in self.reported:
+                self.reported.add((task, token))
+                raise Violation(
+                    "double completion", f"{task} completed with tokens {first} and {token}"
+                )
+
+
+def _double_execution(
+    e: Mapping[str, Any], robot: str, others: Mapping[str, tuple[float, Any]]
+) -> Violation:
+    who = ", ".join(f"{r} (token {tok}, since {t:g})" for r, (t, tok) in others.items())
+    verb = "executes" if len(others) == 1 else "execute"
+    return Violation(
+        "double execution",
+        f"{robot} started {e['task']} (token {e['token']}) at {e['t']:g} while {who} {verb} it",
+    )

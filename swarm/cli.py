@@ -280,7 +280,7 @@ def _agent(args: argparse.Namespace) -> int:
 def _check(args: argparse.Namespace) -> int:
     from swarm import trace
 
-    problems = trace.check(trace.read(args.trace))
+    problems = trace.check_file(args.trace)
     for problem in problems:
         print(f"VIOLATION {problem}")
     print(f"{args.trace}: {len(problems)} violations")
