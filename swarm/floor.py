@@ -45,7 +45,7 @@ class FloorProcess:
         config = json.loads((run / "config.json").read_text())
         self.scenario = loads(config["scenario"], "config.json")
         self.epoch, self.end = float(config["epoch"]), float(config["epoch"]) + config["duration_s"]
-        self.floor = Floor(self.scenario.world, self.scenario.robots)
+        self.floor = Floor.for_scenario(self.scenario)
         context = zmq.Context.instance()
         self.pub, self.pull = context.socket(zmq.PUB), context.socket(zmq.PULL)
         for name, sock in (("world-pub", self.pub), ("world-cmd", self.pull)):

@@ -8,6 +8,14 @@ link model keys of ``netsim.links``; ``[[robots]]``; ``[[tasks]]``;
 naming unknown robots are refused with ``ScenarioError``, whose message is one
 line: ``FILE: robots[3].speed: expected a positive number, got "fast"``.
 
+Robot kinds: ``kind`` names the robot's battery model on the live floor
+(``ROBOT_KINDS``; ``swarm.world.DRAIN_PER_M`` per metre driven) and is kept in
+``Scenario.kinds`` (robot id -> kind), not in ``consensus.fleet.Robot``: the
+allocator never reads it.  A robot without one drains at the default (amr)
+rate.  A kind the floor has no model for is refused, not drained at the
+default rate: a typo (``"dron"``) would silently halve a drone's drain, just
+as an unknown key would be a silently ignored setting.
+
 Mappings (documented in ``consensus.fleet``): a task without ``value`` is
 worth ``PRIORITY_VALUE * priority``; a task with ``deadline`` (finish by, in
 seconds) instead of ``window`` gets ``[arrival_s, deadline - duration]``; a
@@ -69,6 +77,10 @@ TASK_KEYS = {
 }
 
 
+ROBOT_KINDS = ("amr", "arm", "drone")
+"""Robot kinds with a battery model on the floor (``swarm.world.DRAIN_PER_M``)."""
+
+
 class ScenarioError(UsageError):
     """A scenario file that breaks the contract; the message names file and field."""
 
@@ -109,6 +121,8 @@ class Scenario:
     """CBBA's failure detector (``AsyncConfig.failure_timeout_s``) as the file sets it;
     None: the runner's default (``swarm sim`` sizes it for the graph:
     ``netsim.topology.failure_timeout_for``)."""
+    kinds: Mapping[str, str] = field(default_factory=dict)
+    """Robot id -> ``kind``, for the robots that name one (module doc)."""
 
     def fleet(self) -> Fleet:
         return Fleet(self.robots, self.tasks)
@@ -163,7 +177,7 @@ def _parse(raw: Mapping[str, Any], source: str) -> Scenario:
     s.closed(head, SCENARIO_KEYS, "scenario")
     alloc = s.table(raw, "allocation", "")
     s.closed(alloc, ALLOCATION_KEYS, "allocation")
-    robots = tuple(_robot(t, f"robots[{n}]") for n, t in enumerate(s.tables(raw, "robots")))
+    robots, kinds = _roster(s.tables(raw, "robots"))
     if not robots:
         raise UsageError("robots: expected at least one [[robots]] entry, got nothing")
     _unique(robots, "robots")
@@ -187,6 +201,7 @@ def _parse(raw: Mapping[str, Any], source: str) -> Scenario:
         faults=FaultSchedule.from_config(s.tables(raw, "faults"), [r.id for r in robots]),
         source=source,
         failure_timeout_s=_failure_timeout(alloc),
+        kinds=kinds,
     )
 
 
@@ -215,6 +230,18 @@ def _robot(t: Mapping[str, Any], where: str) -> Robot:
         max_payload=s.number(t, "max_payload", where, math.inf, minimum=0.0, allow_inf=True),
         battery=s.number(t, "battery", where, 100.0, minimum=0.0, maximum=100.0),
     )
+
+
+def _roster(tables: list[Mapping[str, Any]]) -> tuple[tuple[Robot, ...], dict[str, str]]:
+    """The ``[[robots]]`` in file order, and the kind of each that names one (module
+    doc: a kind without a battery model is refused)."""
+    robots, kinds = [], {}
+    for n, t in enumerate(tables):
+        robot = _robot(t, f"robots[{n}]")
+        if "kind" in t:
+            kinds[robot.id] = s.string(t, "kind", f"robots[{n}]", choices=ROBOT_KINDS)
+        robots.append(robot)
+    return tuple(robots), kinds
 
 
 def robot_table(robot: Robot) -> dict[str, Any]:

@@ -38,7 +38,8 @@ Layers, slowest first:
 
 Batteries (percent) drain with the distance the centre moves: ``DRAIN_PER_M``
 percent per metre by kind (amr 0.5, arm 0.8, drone 1.0, else 0.5; ``kinds`` maps
-robot id to kind, ``drain_per_m`` overrides per kind) and charge at
+robot id to kind, ``drain_per_m`` overrides per kind; ``Floor.for_scenario``
+takes the scenario's ``kinds``, so a live drone drains as a drone) and charge at
 ``CHARGE_PER_S`` within ``DOCK_RADIUS_M`` of a dock, up to 100.  Below
 ``consensus.fleet.BATTERY_FLOOR`` (20 %) ``needs_charge`` holds and
 ``go_to_dock`` sends the robot to the dock nearest by roadmap; at 0 % it stops.
@@ -65,7 +66,7 @@ import pyrvo
 
 from consensus.errors import UsageError
 from consensus.fleet import BATTERY_FLOOR, Robot
-from swarm.scenario import World
+from swarm.scenario import Scenario, World
 
 Point = tuple[float, float]
 FloatArray = npt.NDArray[np.float64]
@@ -249,6 +250,11 @@ class Floor:
             self._drives[robot.id] = self._add(robot, n, rate)
         self._orca = _orca(world, robots, self._every * dt) if avoidance else None
         self.steps = self.avoidance_updates = 0
+
+    @classmethod
+    def for_scenario(cls, scenario: Scenario, **options: Any) -> Floor:
+        """The floor of ``scenario``: its world and robots, each draining by its kind."""
+        return cls(scenario.world, scenario.robots, kinds=scenario.kinds, **options)
 
     def step(self, dt: float | None = None) -> None:
         """Advance by ``dt`` (default: one fixed step); must be a multiple of the fixed dt."""

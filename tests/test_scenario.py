@@ -319,6 +319,16 @@ BAD = [
         "robots[0].battery: expected a number from 0 to 100, got true",
         id="battery-bool",
     ),
+    pytest.param(
+        doc([robot(0, kind="5")]),
+        "robots[0].kind: expected one of amr | arm | drone, got 5",
+        id="kind-int",
+    ),
+    pytest.param(
+        doc([robot(0), robot(1, kind='"dron"')]),
+        'robots[1].kind: expected one of amr | arm | drone, got "dron"',
+        id="kind-unknown",
+    ),
     # -- [[tasks]]
     pytest.param(
         doc(tasks=[task(0, id=None)]),
@@ -793,6 +803,12 @@ def test_written_values_are_read(tmp_path: Path) -> None:
     assert s.world.docks == ((0.5, 0.5),)
     assert s.network.link == LinkModel.from_config({"latency_ms": 5, "loss": 0.1})
     assert s.network.link.loss == 0.1 and s.network.link.latency.mean_ms == 5.0
+
+
+def test_robot_kinds_are_kept_by_id_for_the_robots_that_name_one(tmp_path: Path) -> None:
+    text = doc([robot(0, kind='"drone"'), robot(1), robot(2, kind='"arm"')])
+    assert load_text(tmp_path, text).kinds == {"r0": "drone", "r2": "arm"}
+    assert load_text(tmp_path, doc([robot(0)])).kinds == {}
 
 
 def test_max_payload_may_be_written_as_inf(tmp_path: Path) -> None:

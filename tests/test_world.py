@@ -8,7 +8,9 @@ point-to-segment distance), not the module's own helpers.
 from __future__ import annotations
 
 import itertools
+import json
 import math
+import time
 
 import numpy as np
 import pytest
@@ -16,8 +18,9 @@ from matplotlib.path import Path
 
 from consensus.errors import UsageError
 from consensus.fleet import Fleet, Robot, Task
-from swarm.scenario import World, load
-from swarm.world import DRAIN_PER_M, DT, Floor, Roadmap
+from swarm.floor import FloorProcess
+from swarm.scenario import ROBOT_KINDS, World, load
+from swarm.world import DEFAULT_DRAIN_PER_M, DRAIN_PER_M, DT, Floor, Roadmap
 
 R = 0.4
 BOX = ((8.0, 2.0), (12.0, 2.0), (12.0, 8.0), (8.0, 8.0))
@@ -158,6 +161,55 @@ def test_battery_falls_with_distance_driven_at_the_kind_rate():
         assert floor.distance_driven(rid) == pytest.approx(10.0, abs=0.05)
         spent = 100.0 - floor.battery(rid)
         assert spent == pytest.approx(DRAIN_PER_M[kind] * floor.distance_driven(rid))
+
+
+KINDS_TOML = """
+[world]
+size = [20.0, 12.0]
+[[robots]]
+id = "d"
+kind = "drone"
+position = [5.0, 2.0]
+speed = 1.0
+skills = ["pick"]
+[[robots]]
+id = "a"
+kind = "arm"
+position = [5.0, 6.0]
+speed = 1.0
+skills = ["pick"]
+[[robots]]
+id = "n"
+position = [5.0, 10.0]
+speed = 1.0
+skills = ["pick"]
+"""
+
+
+def test_every_robot_kind_the_loader_accepts_has_a_battery_model():
+    assert set(DRAIN_PER_M) == set(ROBOT_KINDS)
+
+
+def test_the_world_process_drains_each_robot_at_its_scenario_kind_rate(tmp_path):
+    for sub in ("endpoints", "trace"):
+        (tmp_path / sub).mkdir()
+    config = {"scenario": KINDS_TOML, "epoch": time.time(), "duration_s": 1.0}
+    (tmp_path / "config.json").write_text(json.dumps(config))
+    world = FloorProcess(tmp_path)  # binds two loopback sockets, starts no process
+    try:
+        for rid in ("d", "a", "n"):
+            x, y, _ = world.floor.pose(rid)
+            world.floor.go_to(rid, (x + 10.0, y))
+        drive(world.floor, 30.0, tolerance=0.01)
+    finally:
+        world.close()
+    final = json.loads((tmp_path / "trace" / "world.jsonl").read_text())["robots"]
+    for rid, rate in (("d", DRAIN_PER_M["drone"]), ("a", DRAIN_PER_M["arm"])):
+        assert final[rid]["distance_m"] == pytest.approx(10.0, abs=0.05)
+        assert 100.0 - final[rid]["battery"] == pytest.approx(rate * final[rid]["distance_m"])
+    assert 100.0 - final["n"]["battery"] == pytest.approx(
+        DEFAULT_DRAIN_PER_M * final["n"]["distance_m"]
+    )
 
 
 def test_low_battery_robot_needs_charge_goes_to_nearest_dock_and_recharges():
