@@ -16,6 +16,15 @@ rate.  A kind the floor has no model for is refused, not drained at the
 default rate: a typo (``"dron"``) would silently halve a drone's drain, just
 as an unknown key would be a silently ignored setting.
 
+Robot ids name files: a live run keeps ``DIR/<id>.log``, ``trace/<id>.jsonl``,
+``status/<id>.json``, ``wal/<id>/`` and ``endpoints/<id>`` (``swarm.launch``,
+``swarm.agent``), so an id must be one file name on its own
+(``robot_id_problem``): no ``/`` or NUL, not starting with ``.`` (that is
+``.``, ``..`` and the run's half-written ``.<name>`` files, which a robot
+``.r1`` would overwrite), at most ``MAX_ID_BYTES``, and none of the names the
+run gives its own processes (``RESERVED_ROBOT_IDS``).  Any other Unicode is
+fine.  Task ids name no file (submissions are numbered), so they are free.
+
 Mappings (documented in ``consensus.fleet``): a task without ``value`` is
 worth ``PRIORITY_VALUE * priority``; a task with ``deadline`` (finish by, in
 seconds) instead of ``window`` gets ``[arrival_s, deadline - duration]``; a
@@ -79,6 +88,13 @@ TASK_KEYS = {
 
 ROBOT_KINDS = ("amr", "arm", "drone")
 """Robot kinds with a battery model on the floor (``swarm.world.DRAIN_PER_M``)."""
+
+
+RESERVED_ROBOT_IDS = ("world", "world-pub", "world-cmd", "launcher")
+"""Run-directory names of the world process (``world.log``, ``trace/world.jsonl``,
+``endpoints/world-pub``, ``world-cmd``) and of the launcher (``trace/launcher.jsonl``)."""
+MAX_ID_BYTES = 200
+"""A robot id's UTF-8 length: a file name holds 255 bytes, less ``.<id>.json``'s 6."""
 
 
 class ScenarioError(UsageError):
@@ -219,10 +235,32 @@ def _failure_timeout(alloc: Mapping[str, Any]) -> float | None:
     return timeout
 
 
+def robot_id_problem(robot_id: str) -> str | None:
+    """What keeps ``robot_id`` from naming a robot's files in a run (module doc), as
+    the loader's "expected ..." words, or None when it can."""
+    if "/" in robot_id or "\0" in robot_id:
+        return 'a name usable as a file name (no "/" or NUL)'
+    if robot_id.startswith("."):
+        return 'a name usable as a file name (not starting with ".")'
+    if len(robot_id.encode("utf-8")) > MAX_ID_BYTES:
+        return f"a name usable as a file name (at most {MAX_ID_BYTES} bytes in UTF-8)"
+    if robot_id in RESERVED_ROBOT_IDS:
+        return "a name the run does not use for itself (not " + ", ".join(RESERVED_ROBOT_IDS) + ")"
+    return None
+
+
+def _robot_id(t: Mapping[str, Any], where: str) -> str:
+    robot_id = s.string(t, "id", where)
+    problem = robot_id_problem(robot_id)
+    if problem is not None:
+        raise s.fail(where, "id", problem, robot_id)
+    return robot_id
+
+
 def _robot(t: Mapping[str, Any], where: str) -> Robot:
     s.closed(t, ROBOT_KEYS, where)
     return Robot(
-        id=s.string(t, "id", where),
+        id=_robot_id(t, where),
         position=s.point(t, "position", where),
         speed=s.number(t, "speed", where, positive=True),
         skills=frozenset(s.strings(t, "skills", where)),

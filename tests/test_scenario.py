@@ -240,6 +240,49 @@ BAD = [
         id="robot-id-empty",
     ),
     pytest.param(
+        doc([robot(0), robot(1, id='"amr/1"')]),
+        'robots[1].id: expected a name usable as a file name (no "/" or NUL), got "amr/1"',
+        id="robot-id-slash",
+    ),
+    pytest.param(
+        doc([robot(0, id='"a\\u0000b"')]),
+        'robots[0].id: expected a name usable as a file name (no "/" or NUL), got "a\\u0000b"',
+        id="robot-id-nul",
+    ),
+    pytest.param(
+        doc([robot(0, id='".."')]),
+        'robots[0].id: expected a name usable as a file name (not starting with "."), got ".."',
+        id="robot-id-dotdot",
+    ),
+    pytest.param(
+        doc([robot(0, id='"."')]),
+        'robots[0].id: expected a name usable as a file name (not starting with "."), got "."',
+        id="robot-id-dot",
+    ),
+    pytest.param(
+        doc([robot(0), robot(1, id='".r0"')]),
+        'robots[1].id: expected a name usable as a file name (not starting with "."), got ".r0"',
+        id="robot-id-hidden-temp-name",
+    ),
+    pytest.param(
+        doc([robot(0, id=f'"{"é" * 101}"')]),
+        "robots[0].id: expected a name usable as a file name (at most 200 bytes in UTF-8), "
+        'got "' + "\\u00e9" * 101 + '"',
+        id="robot-id-too-long",
+    ),
+    pytest.param(
+        doc([robot(0), robot(1, id='"world"')]),
+        "robots[1].id: expected a name the run does not use for itself "
+        '(not world, world-pub, world-cmd, launcher), got "world"',
+        id="robot-id-world",
+    ),
+    pytest.param(
+        doc([robot(0, id='"launcher"')]),
+        "robots[0].id: expected a name the run does not use for itself "
+        '(not world, world-pub, world-cmd, launcher), got "launcher"',
+        id="robot-id-launcher",
+    ),
+    pytest.param(
         doc([robot(0), robot(1), robot(0)]),
         'robots[2].id: expected an id not used before, got "r0"',
         id="robot-id-duplicate",
@@ -809,6 +852,33 @@ def test_robot_kinds_are_kept_by_id_for_the_robots_that_name_one(tmp_path: Path)
     text = doc([robot(0, kind='"drone"'), robot(1), robot(2, kind='"arm"')])
     assert load_text(tmp_path, text).kinds == {"r0": "drone", "r2": "arm"}
     assert load_text(tmp_path, doc([robot(0)])).kinds == {}
+
+
+@pytest.mark.parametrize(
+    "robot_id", ["röbot-1", "機械-7", "amr-1~1", "a.b", "x" * 200, "world-2", "trace"]
+)
+def test_robot_ids_that_are_file_names_are_accepted(tmp_path: Path, robot_id: str) -> None:
+    text = doc([robot(0, id=f'"{robot_id}"')])
+    assert load_text(tmp_path, text).robots[0].id == robot_id
+
+
+def test_swarm_run_refuses_a_robot_id_with_a_slash_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from swarm.cli import main
+
+    path = tmp_path / "scenario.toml"
+    path.write_text(doc([robot(0), robot(1, id='"amr/1"')]), encoding="utf-8")
+    assert main(["run", "--sim", str(path)]) == 2  # --sim: nothing is started either way
+    assert capsys.readouterr().err == (
+        f"swarm: {path}: robots[1].id: expected a name usable as a file name "
+        '(no "/" or NUL), got "amr/1"\n'
+    )
+
+
+def test_task_ids_name_no_file_and_are_free(tmp_path: Path) -> None:
+    tasks = [task(0, id='"bay/3"'), task(1, id='".."'), task(2, id='"world"')]
+    assert [t.id for t in load_text(tmp_path, doc(tasks=tasks)).tasks] == ["bay/3", "..", "world"]
 
 
 def test_max_payload_may_be_written_as_inf(tmp_path: Path) -> None:
