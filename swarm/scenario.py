@@ -35,8 +35,13 @@ stations and kinds of a Poisson stream over ``[0, duration_s)``: arrivals
 have exponential gaps of mean ``1 / task_rate_per_s``, each arrival copies a
 listed task drawn uniformly (position, skill, value, discount, duration,
 payload, priority; its window moves with the arrival) under the id
-``s000``, ``s001``...  The draw is seeded by the scenario's ``seed``, so the
-launcher and every robot see the same stream.  Runs in time take it
+``s000``, ``s001``... (``stream_id``).  A scenario with a stream reserves
+those ids: a listed task's id may not be ``s`` followed by digits
+(``STREAM_ID``), refused at load whatever the horizon.  Refusing keeps a
+stream id the same arrival under every file (``s007`` is always the eighth),
+where renumbering around the listed ids would make it depend on them.  The
+draw is seeded by the scenario's ``seed``, so the launcher and every robot
+see the same stream.  Runs in time take it
 (``Scenario.streamed``: the live swarm, ``swarm sim``); a one-shot
 allocation (``swarm allocate``) allocates the listed tasks.
 """
@@ -44,6 +49,7 @@ allocation (``swarm allocate``) allocates the listed tasks.
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
@@ -64,6 +70,8 @@ from swarm import schema as s
 
 STREAM_SALT = 0x5EED
 """Keeps the stream's draws apart from anything else seeded by the scenario seed."""
+STREAM_ID = re.compile(r"s[0-9]+")
+"""Ids the stream may give (``stream_id``), so no listed task of a streaming scenario may."""
 TOP_LEVEL = {"scenario", "allocation", "world", "network", "robots", "tasks", "faults"}
 SCENARIO_KEYS = {"name", "seed", "duration_s", "task_rate_per_s"}
 ALLOCATION_KEYS = {"bundle_limit", "failure_timeout_s"}
@@ -204,6 +212,8 @@ def _parse(raw: Mapping[str, Any], source: str) -> Scenario:
     rate = s.number(head, "task_rate_per_s", "scenario", 0.0, minimum=0.0)
     if rate > 0 and not tasks:
         raise UsageError("scenario.task_rate_per_s: a stream needs [[tasks]] to draw from")
+    if rate > 0:
+        _outside_stream(tasks)
     return Scenario(
         name=s.string(head, "name", "scenario", "scenario"),
         seed=seed,
@@ -350,7 +360,7 @@ def poisson_stream(
         out.append(
             replace(
                 kind,
-                id=f"s{len(out):03d}",
+                id=stream_id(len(out)),
                 arrival=t,
                 earliest=kind.earliest + shift,
                 latest=kind.latest + shift,
@@ -358,6 +368,23 @@ def poisson_stream(
         )
         t += float(rng.exponential(1.0 / rate))
     return tuple(out)
+
+
+def stream_id(n: int) -> str:
+    """The id of the stream's ``n``-th arrival (counting from 0): ``s000``, ``s001``..."""
+    return f"s{n:03d}"
+
+
+def _outside_stream(tasks: tuple[Task, ...]) -> None:
+    """Refuse a listed id the stream may also give (module doc)."""
+    for n, task in enumerate(tasks):
+        if STREAM_ID.fullmatch(task.id):
+            raise s.fail(
+                f"tasks[{n}]",
+                "id",
+                "an id outside the task stream's s000, s001, ... (scenario.task_rate_per_s > 0)",
+                task.id,
+            )
 
 
 def _window(

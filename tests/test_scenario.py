@@ -27,7 +27,7 @@ from consensus.async_cbba import AsyncConfig
 from consensus.errors import UsageError
 from consensus.fleet import PRIORITY_VALUE
 from netsim.links import LinkModel
-from swarm.scenario import Scenario, ScenarioError, load, loads
+from swarm.scenario import STREAM_ID, Scenario, ScenarioError, load, loads, stream_id
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((REPO / "experiments" / "scenarios").glob("*.toml"))
@@ -382,6 +382,12 @@ BAD = [
         doc(tasks=[task(0), task(1), task(1)]),
         'tasks[2].id: expected an id not used before, got "t1"',
         id="task-id-duplicate",
+    ),
+    pytest.param(
+        doc(tasks=[task(0), task(1, id='"s001"')], scenario={"task_rate_per_s": "0.3"}),
+        "tasks[1].id: expected an id outside the task stream's s000, s001, ... "
+        '(scenario.task_rate_per_s > 0), got "s001"',
+        id="task-id-of-the-stream",
     ),
     pytest.param(
         doc(tasks=[task(0, skill=None)]),
@@ -998,6 +1004,52 @@ def test_the_poisson_stream_copies_listed_kinds_at_exponential_gaps() -> None:
     assert shipped.streamed(0.0).tasks == shipped.tasks
     still = dataclasses.replace(shipped, task_rate_per_s=0.0)
     assert still.streamed() is still
+
+
+STREAM_CLASH = """
+[scenario]
+task_rate_per_s = 0.3
+[[robots]]
+id = "r0"
+position = [5.0, 5.0]
+speed = 1.0
+skills = ["pick"]
+[[robots]]
+id = "r1"
+position = [8.0, 5.0]
+speed = 1.0
+skills = ["pick"]
+[[tasks]]
+id = "t0"
+position = [10.0, 10.0]
+skill = "pick"
+[[tasks]]
+id = "s001"
+position = [12.0, 10.0]
+skill = "pick"
+"""
+
+
+@pytest.mark.parametrize("until", [[], ["--until", "2"]], ids=["horizon", "until-2"])
+def test_swarm_sim_refuses_a_listed_stream_id_naming_file_and_task_whatever_the_horizon(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], until: list[str]
+) -> None:
+    from swarm.cli import main
+
+    path = tmp_path / "m.toml"
+    path.write_text(STREAM_CLASH, encoding="utf-8")
+    assert main(["sim", str(path), *until]) == 2
+    assert capsys.readouterr().err == (
+        f"swarm: {path}: tasks[1].id: expected an id outside the task stream's s000, s001, "
+        '... (scenario.task_rate_per_s > 0), got "s001"\n'
+    )
+
+
+def test_stream_ids_are_free_without_a_stream_and_the_stream_keeps_to_its_own() -> None:
+    still = loads(STREAM_CLASH.replace("task_rate_per_s = 0.3", "task_rate_per_s = 0.0"))
+    assert [t.id for t in still.tasks] == ["t0", "s001"]
+    assert all(STREAM_ID.fullmatch(stream_id(n)) for n in (0, 7, 999, 1000, 123456))
+    assert not any(STREAM_ID.fullmatch(i) for i in ("t0", "s", "s01a", "S001", "s-1", "x001"))
 
 
 def test_a_stream_without_tasks_to_copy_is_refused(tmp_path: Path) -> None:
