@@ -44,6 +44,18 @@ draw is seeded by the scenario's ``seed``, so the launcher and every robot
 see the same stream.  Runs in time take it
 (``Scenario.streamed``: the live swarm, ``swarm sim``); a one-shot
 allocation (``swarm allocate``) allocates the listed tasks.
+
+Stream size: a stream expected to hold more than ``MAX_STREAM_TASKS`` tasks
+(``task_rate_per_s`` times ``duration_s`` at load, times the horizon a run
+asks ``streamed`` for) is refused before it is drawn.  Every robot's CBBA
+tables are as wide as the catalogue (listed tasks, the stream, submission
+slots): a table costs about 10 bytes a column on the wire and is gossiped on
+every change, Table 1 runs over every column of every table received, the
+fleet's task-to-task arrays grow with the square of the width, and a live
+agent computes the catalogue's roadmap distances before it starts (measured
+on the default floor: about 5 s at 500 tasks, a minute at 1,000).  500 is
+twenty times the default run's catalogue; ``1e7`` per second used to draw
+five million tasks for half a second, and hang.
 """
 
 from __future__ import annotations
@@ -70,6 +82,8 @@ from swarm import schema as s
 
 STREAM_SALT = 0x5EED
 """Keeps the stream's draws apart from anything else seeded by the scenario seed."""
+MAX_STREAM_TASKS = 500
+"""Most tasks a stream may be expected to hold (rate x horizon; module doc)."""
 STREAM_ID = re.compile(r"s[0-9]+")
 """Ids the stream may give (``stream_id``), so no listed task of a streaming scenario may."""
 TOP_LEVEL = {"scenario", "allocation", "world", "network", "robots", "tasks", "faults"}
@@ -157,6 +171,10 @@ class Scenario:
         if self.task_rate_per_s <= 0:
             return self
         end = self.duration_s if until is None else until
+        try:
+            _stream_fits(self.task_rate_per_s, end)
+        except UsageError as exc:
+            raise ScenarioError(f"{self.source}: {exc}") from None
         stream = poisson_stream(self.tasks, self.task_rate_per_s, end, self.seed)
         tasks = (*self.tasks, *stream)
         _unique(tasks, "tasks")
@@ -214,6 +232,7 @@ def _parse(raw: Mapping[str, Any], source: str) -> Scenario:
         raise UsageError("scenario.task_rate_per_s: a stream needs [[tasks]] to draw from")
     if rate > 0:
         _outside_stream(tasks)
+        _stream_fits(rate, duration)
     return Scenario(
         name=s.string(head, "name", "scenario", "scenario"),
         seed=seed,
@@ -373,6 +392,18 @@ def poisson_stream(
 def stream_id(n: int) -> str:
     """The id of the stream's ``n``-th arrival (counting from 0): ``s000``, ``s001``..."""
     return f"s{n:03d}"
+
+
+def _stream_fits(rate: float, horizon: float) -> None:
+    """Refuse a stream expected to hold more than ``MAX_STREAM_TASKS`` (module doc)."""
+    if rate * horizon > MAX_STREAM_TASKS:
+        raise s.fail(
+            "scenario",
+            "task_rate_per_s",
+            f"a stream of at most {MAX_STREAM_TASKS} tasks over the {horizon:g} s run "
+            f"(a rate <= {MAX_STREAM_TASKS / horizon:.3g})",
+            rate,
+        )
 
 
 def _outside_stream(tasks: tuple[Task, ...]) -> None:

@@ -27,7 +27,15 @@ from consensus.async_cbba import AsyncConfig
 from consensus.errors import UsageError
 from consensus.fleet import PRIORITY_VALUE
 from netsim.links import LinkModel
-from swarm.scenario import STREAM_ID, Scenario, ScenarioError, load, loads, stream_id
+from swarm.scenario import (
+    MAX_STREAM_TASKS,
+    STREAM_ID,
+    Scenario,
+    ScenarioError,
+    load,
+    loads,
+    stream_id,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((REPO / "experiments" / "scenarios").glob("*.toml"))
@@ -184,6 +192,33 @@ BAD = [
         doc(scenario={"task_rate_per_s": "-0.5"}),
         "scenario.task_rate_per_s: expected a number >= 0, got -0.5",
         id="task_rate-neg",
+    ),
+    pytest.param(
+        doc(scenario={"duration_s": "inf"}),
+        "scenario.duration_s: expected a positive number, got Infinity",
+        id="duration_s-inf",
+    ),
+    pytest.param(
+        doc(scenario={"duration_s": "nan"}),
+        "scenario.duration_s: expected a positive number, got NaN",
+        id="duration_s-nan",
+    ),
+    pytest.param(
+        doc(scenario={"task_rate_per_s": "nan"}),
+        "scenario.task_rate_per_s: expected a number >= 0, got NaN",
+        id="task_rate-nan",
+    ),
+    pytest.param(
+        doc(scenario={"task_rate_per_s": "1e7", "duration_s": "0.5"}),
+        "scenario.task_rate_per_s: expected a stream of at most 500 tasks over the 0.5 s run "
+        "(a rate <= 1e+03), got 10000000.0",
+        id="task_rate-beyond-the-tables",
+    ),
+    pytest.param(
+        doc(scenario={"task_rate_per_s": "16.7"}),
+        "scenario.task_rate_per_s: expected a stream of at most 500 tasks over the 30 s run "
+        "(a rate <= 16.7), got 16.7",
+        id="task_rate-just-beyond-the-tables",
     ),
     pytest.param(
         doc(allocation={"bundle_limit": "0"}),
@@ -985,21 +1020,21 @@ def test_edges_are_kept_by_id_whatever_the_topology(tmp_path: Path) -> None:
 def test_the_poisson_stream_copies_listed_kinds_at_exponential_gaps() -> None:
     shipped = load(REPO / "experiments" / "scenarios" / "warehouse.toml")
     assert shipped.task_rate_per_s == 0.3 and len(shipped.tasks) == 15, "allocate: listed only"
-    long = dataclasses.replace(shipped, duration_s=4000.0).streamed()
+    long = dataclasses.replace(shipped, duration_s=1600.0).streamed()
     stream = long.tasks[15:]
     assert [t.id for t in stream[:3]] == ["s000", "s001", "s002"]
     arrivals = [t.arrival for t in stream]
-    assert arrivals == sorted(arrivals) and 0 < arrivals[0] and arrivals[-1] < 4000.0
+    assert arrivals == sorted(arrivals) and 0 < arrivals[0] and arrivals[-1] < 1600.0
     gaps = [b - a for a, b in zip([0.0, *arrivals], arrivals)]
-    assert len(stream) == pytest.approx(0.3 * 4000, rel=0.1)
+    assert len(stream) == pytest.approx(0.3 * 1600, rel=0.1)
     assert sum(gaps) / len(gaps) == pytest.approx(1 / 0.3, rel=0.1)
     kinds = {t.id: t for t in shipped.tasks}
     for t in stream[:50]:
         kind = next(k for k in kinds.values() if k.position == t.position and k.skill == t.skill)
         assert (t.value, t.duration, t.payload) == (kind.value, kind.duration, kind.payload)
         assert t.earliest - t.arrival == pytest.approx(kind.earliest - kind.arrival)
-    assert dataclasses.replace(shipped, duration_s=4000.0).streamed() == long, "seeded"
-    other = dataclasses.replace(shipped, duration_s=4000.0, seed=43).streamed()
+    assert dataclasses.replace(shipped, duration_s=1600.0).streamed() == long, "seeded"
+    other = dataclasses.replace(shipped, duration_s=1600.0, seed=43).streamed()
     assert [t.arrival for t in other.tasks[15:25]] != arrivals[:10]
     assert shipped.streamed(0.0).tasks == shipped.tasks
     still = dataclasses.replace(shipped, task_rate_per_s=0.0)
@@ -1050,6 +1085,18 @@ def test_stream_ids_are_free_without_a_stream_and_the_stream_keeps_to_its_own() 
     assert [t.id for t in still.tasks] == ["t0", "s001"]
     assert all(STREAM_ID.fullmatch(stream_id(n)) for n in (0, 7, 999, 1000, 123456))
     assert not any(STREAM_ID.fullmatch(i) for i in ("t0", "s", "s01a", "S001", "s-1", "x001"))
+
+
+def test_a_stream_as_wide_as_the_cap_is_drawn_and_a_longer_horizon_refused() -> None:
+    text = doc(scenario={"task_rate_per_s": "50", "duration_s": "10"})
+    scenario = loads(text, "cap.toml")  # 50 / s over 10 s: 500 expected, the cap
+    assert len(scenario.streamed().tasks) == pytest.approx(1 + MAX_STREAM_TASKS, rel=0.1)
+    with pytest.raises(ScenarioError) as caught:
+        scenario.streamed(10.1)  # a horizon asked for by a run (swarm sim --until)
+    assert str(caught.value) == (
+        "cap.toml: scenario.task_rate_per_s: expected a stream of at most 500 tasks over "
+        "the 10.1 s run (a rate <= 49.5), got 50.0"
+    )
 
 
 def test_a_stream_without_tasks_to_copy_is_refused(tmp_path: Path) -> None:
