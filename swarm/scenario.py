@@ -424,7 +424,7 @@ def _window(
     if "window" in t and "deadline" in t:
         raise UsageError(f"{where}.deadline: give either window or deadline, not both")
     if "window" in t:
-        return s.interval(t, "window", where)
+        return _given_window(t, where, arrival)
     if "deadline" in t:
         deadline = s.number(t, "deadline", where, minimum=0.0, allow_inf=True)
         latest = deadline - duration
@@ -437,6 +437,27 @@ def _window(
             )
         return (arrival, max(arrival, latest))
     return (arrival, math.inf)
+
+
+def _given_window(t: Mapping[str, Any], where: str, arrival: float) -> tuple[float, float]:
+    """``window`` as written, if a robot could ever start in it: times are seconds after
+    the run's start, so neither end is negative, and service starts after the task
+    arrives, so the latest start is not before ``arrival_s`` (the rule ``deadline``
+    keeps too).  Otherwise ``swarm allocate`` would schedule the task before it
+    exists and ``swarm sim`` never could."""
+    earliest, latest = s.interval(t, "window", where)
+    if earliest < 0:
+        raise s.fail(
+            where, "window", "[earliest, latest] with 0 <= earliest <= latest", t["window"]
+        )
+    if latest < arrival:
+        raise s.fail(
+            where,
+            "window",
+            f"[earliest, latest] with latest >= arrival_s ({arrival:g})",
+            t["window"],
+        )
+    return earliest, latest
 
 
 def _world(t: Mapping[str, Any]) -> World:

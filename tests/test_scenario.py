@@ -526,6 +526,24 @@ BAD = [
         id="window-latest-nan",
     ),
     pytest.param(
+        doc(tasks=[task(0, window="[0.0, 10.0]", arrival_s="50.0")]),
+        "tasks[0].window: expected [earliest, latest] with latest >= arrival_s (50), "
+        "got [0.0, 10.0]",
+        id="window-closes-before-arrival",
+    ),
+    pytest.param(
+        doc(tasks=[task(0, window="[-100, -50]")]),
+        "tasks[0].window: expected [earliest, latest] with 0 <= earliest <= latest, "
+        "got [-100, -50]",
+        id="window-negative",
+    ),
+    pytest.param(
+        doc(tasks=[task(0, window="[-5.0, 10.0]")]),
+        "tasks[0].window: expected [earliest, latest] with 0 <= earliest <= latest, "
+        "got [-5.0, 10.0]",
+        id="window-starts-negative",
+    ),
+    pytest.param(
         doc(tasks=[task(0, window="[0.0, 9.0]", deadline="9.0")]),
         "tasks[0].deadline: give either window or deadline, not both",
         id="window-and-deadline",
@@ -825,6 +843,12 @@ def test_explicit_value_wins_over_priority(tmp_path: Path) -> None:
         pytest.param({"window": "[2.0, 8.0]", "arrival_s": "1.0"}, (2.0, 8.0), id="window"),
         pytest.param({"window": "[2.0, inf]"}, (2.0, math.inf), id="window-open"),
         pytest.param({"window": "[3, 3]"}, (3.0, 3.0), id="window-point-ints"),
+        pytest.param(
+            {"window": "[0.0, 50.0]", "arrival_s": "50.0"}, (0.0, 50.0), id="window-ends-at-arrival"
+        ),
+        pytest.param(
+            {"window": "[0.0, inf]", "arrival_s": "50.0"}, (0.0, math.inf), id="window-open-late"
+        ),
     ],
 )
 def test_start_window_mapping(
