@@ -25,6 +25,13 @@ Robot ids name files: a live run keeps ``DIR/<id>.log``, ``trace/<id>.jsonl``,
 run gives its own processes (``RESERVED_ROBOT_IDS``).  Any other Unicode is
 fine.  Task ids name no file (submissions are numbered), so they are free.
 
+Obstacles: each is a simple polygon with positive area, as the floor builds it
+(``convex_pieces``: pymunk's convex decomposition, the pieces ``swarm.world``
+makes its static shapes of).  A zero-area outline (collinear corners) or a
+spike decomposes into a degenerate piece whose pymunk queries block the whole
+line through it, and a self-crossing one into its hull, so both are refused
+at load, naming the obstacle, not found later as a task "inside" it far away.
+
 Mappings (documented in ``consensus.fleet``): a task without ``value`` is
 worth ``PRIORITY_VALUE * priority``; a task with ``deadline`` (finish by, in
 seconds) instead of ``window`` gets ``[arrival_s, deadline - duration]``; a
@@ -63,13 +70,14 @@ from __future__ import annotations
 import math
 import re
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import networkx as nx
 import numpy as np
+import pymunk.autogeometry
 
 from consensus.async_cbba import AsyncConfig
 from consensus.errors import UsageError
@@ -460,9 +468,53 @@ def _given_window(t: Mapping[str, Any], where: str, arrival: float) -> tuple[flo
     return earliest, latest
 
 
+def ccw(polygon: Sequence[tuple[float, float]]) -> tuple[tuple[float, float], ...]:
+    """``polygon`` counter-clockwise (reversed if its signed area is not positive)."""
+    poly = tuple((float(x), float(y)) for x, y in polygon)
+    return poly if _signed_area(poly) > 0 else poly[::-1]
+
+
+def convex_pieces(
+    polygon: Sequence[tuple[float, float]], n: int, written: Any = s.MISSING
+) -> list[list[tuple[float, float]]]:
+    """The convex pieces of obstacle ``n``; UsageError naming ``world.obstacles[n]``
+    (and showing ``written``, default ``polygon``) unless it is a simple polygon with
+    positive area (module doc)."""
+    pieces = _simple_pieces(polygon)
+    if pieces is None:
+        shown = [list(p) for p in polygon] if written is s.MISSING else written
+        raise s.fail("world", f"obstacles[{n}]", "a simple polygon with positive area", shown)
+    return pieces
+
+
+def _simple_pieces(
+    polygon: Sequence[tuple[float, float]],
+) -> list[list[tuple[float, float]]] | None:
+    """pymunk's convex decomposition of ``polygon``, or None unless every piece has
+    positive area and the pieces cover exactly the outline's area (a simple polygon)."""
+    poly = ccw(polygon)
+    try:
+        hulls = pymunk.autogeometry.convex_decomposition([*poly, poly[0]], 0.0)
+    except AssertionError:
+        return None
+    pieces = [[(v.x, v.y) for v in hull[:-1]] for hull in hulls]
+    areas = [_signed_area(piece) for piece in pieces]
+    area = _signed_area(poly)
+    simple = area > 0 and bool(areas) and min(areas) > 0 and math.isclose(sum(areas), area)
+    return pieces if simple else None
+
+
+def _signed_area(poly: Sequence[tuple[float, float]]) -> float:
+    """Shoelace area, positive when counter-clockwise."""
+    pairs = zip(poly, [*poly[1:], *poly[:1]])
+    return sum(a[0] * b[1] - b[0] * a[1] for a, b in pairs) / 2
+
+
 def _world(t: Mapping[str, Any]) -> World:
     s.closed(t, WORLD_KEYS, "world")
     polygons = tuple(s.polygons(t, "obstacles", "world"))
+    for n, polygon in enumerate(polygons):
+        convex_pieces(polygon, n, t["obstacles"][n])
     size = s.point(t, "size", "world", [40.0, 25.0])
     if size[0] <= 0 or size[1] <= 0:
         raise s.fail("world", "size", "a positive [width, height]", t.get("size"))

@@ -61,12 +61,11 @@ import networkx as nx
 import numpy as np
 import numpy.typing as npt
 import pymunk
-import pymunk.autogeometry
 import pyrvo
 
 from consensus.errors import UsageError
 from consensus.fleet import BATTERY_FLOOR, Robot
-from swarm.scenario import Scenario, World
+from swarm.scenario import Scenario, World, ccw, convex_pieces
 
 Point = tuple[float, float]
 FloatArray = npt.NDArray[np.float64]
@@ -474,7 +473,7 @@ def _orca(world: World, robots: Sequence[Robot], period: float) -> pyrvo.RVOSimu
     for r in robots:
         sim.add_agent(r.position, *ORCA_AGENT, world.robot_radius + ORCA_PADDING_M, r.speed)
     for poly in world.obstacles:
-        sim.add_obstacle(list(_ccw(poly)))
+        sim.add_obstacle(list(ccw(poly)))
     w, h = world.size
     sim.add_obstacle([(0.0, 0.0), (0.0, h), (w, h), (w, 0.0)])  # clockwise: walls from inside
     sim.process_obstacles()
@@ -483,7 +482,7 @@ def _orca(world: World, robots: Sequence[Robot], period: float) -> pyrvo.RVOSimu
 
 def inflate(polygon: Sequence[Point], distance: float) -> tuple[Point, ...]:
     """Mitred outward offset of a simple polygon (contains its Minkowski sum with a disc)."""
-    poly = _ccw(polygon)
+    poly = ccw(polygon)
     out = []
     for prev, here, nxt in zip(poly[-1:] + poly[:-1], poly, poly[1:] + poly[:1]):
         (ax, ay), (bx, by) = _normal(prev, here), _normal(here, nxt)
@@ -493,21 +492,9 @@ def inflate(polygon: Sequence[Point], distance: float) -> tuple[Point, ...]:
 
 
 def _pieces(world: World) -> list[list[list[Point]]]:
-    """The convex pieces of each obstacle."""
-    groups = []
-    for n, poly in enumerate(world.obstacles):
-        try:
-            hulls = pymunk.autogeometry.convex_decomposition([*_ccw(poly), _ccw(poly)[0]], 0.0)
-        except AssertionError:
-            raise UsageError(f"world.obstacles[{n}]: expected a simple polygon") from None
-        groups.append([[tuple(v) for v in hull[:-1]] for hull in hulls])
-    return groups
-
-
-def _ccw(polygon: Sequence[Point]) -> tuple[Point, ...]:
-    poly = tuple((float(x), float(y)) for x, y in polygon)
-    area = sum(a[0] * b[1] - b[0] * a[1] for a, b in zip(poly, poly[1:] + poly[:1]))
-    return poly if area > 0 else poly[::-1]
+    """The convex pieces of each obstacle; UsageError unless each is a simple polygon
+    with positive area (``swarm.scenario.convex_pieces``, the loader's rule too)."""
+    return [convex_pieces(poly, n) for n, poly in enumerate(world.obstacles)]
 
 
 def _normal(a: Point, b: Point) -> Point:

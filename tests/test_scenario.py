@@ -621,6 +621,24 @@ BAD = [
         id="obstacles-int",
     ),
     pytest.param(
+        doc(world={"obstacles": "[[[20.0, 5.0], [21.0, 6.0], [22.0, 7.0]]]"}),
+        "world.obstacles[0]: expected a simple polygon with positive area, "
+        "got [[20.0, 5.0], [21.0, 6.0], [22.0, 7.0]]",
+        id="obstacle-collinear",
+    ),
+    pytest.param(
+        doc(world={"obstacles": "[[[1, 1], [2, 1], [2, 2]], [[0, 0], [2, 2], [2, 0], [0, 2]]]"}),
+        "world.obstacles[1]: expected a simple polygon with positive area, "
+        "got [[0, 0], [2, 2], [2, 0], [0, 2]]",
+        id="obstacle-self-crossing",
+    ),
+    pytest.param(
+        doc(world={"obstacles": "[[[0, 0], [2, 0], [1, 0], [1, 1]]]"}),
+        "world.obstacles[0]: expected a simple polygon with positive area, "
+        "got [[0, 0], [2, 0], [1, 0], [1, 1]]",
+        id="obstacle-spike",
+    ),
+    pytest.param(
         doc(world={"docks": "[[1.0]]"}),
         "world.docks: expected an array of points [x, y], got [[1.0]]",
         id="docks-bad-point",
@@ -728,6 +746,20 @@ def test_bad_obstacle_polygon_names_the_obstacle(tmp_path: Path) -> None:
 def test_bad_obstacle_polygon_is_refused(tmp_path: Path) -> None:
     message = error_of(tmp_path, doc(world={"obstacles": "[[1.0, 2.0]]"}))
     assert "world.obstacles[0]" in message and "got [1.0, 2.0]" in message
+
+
+@pytest.mark.parametrize(
+    "obstacle",
+    [
+        "[[8, 2], [12, 2], [12, 8], [8, 8], [8, 7], [11, 7], [11, 3], [8, 3]]",  # concave U
+        "[[2, 2], [2, 1], [1, 1]]",  # clockwise
+        "[[0, 0], [4, 0], [4, 4], [2, 0.001], [0, 4]]",  # a deep notch
+    ],
+    ids=["concave", "clockwise", "notch"],
+)
+def test_simple_obstacles_load(tmp_path: Path, obstacle: str) -> None:
+    text = doc(world={"obstacles": f"[{obstacle}]"}, tasks=[task(0, position="[30.0, 15.0]")])
+    assert len(load_text(tmp_path, text).world.obstacles) == 1
 
 
 def test_bad_world_size_is_shown_as_written(tmp_path: Path) -> None:

@@ -337,6 +337,17 @@ def test_other_usage_errors_name_the_field():
     assert floor.steps == 2
 
 
+def test_a_zero_area_obstacle_is_refused_not_left_to_block_its_whole_line():
+    line = ((20.0, 5.0), (21.0, 6.0), (22.0, 7.0))
+    flat = World(size=(40.0, 25.0), obstacles=(line,), robot_radius=R)
+    with pytest.raises(UsageError) as caught:
+        Roadmap(flat)
+    assert str(caught.value) == (
+        "world.obstacles[0]: expected a simple polygon with positive area, "
+        "got [[20.0, 5.0], [21.0, 6.0], [22.0, 7.0]]"
+    )
+
+
 def test_velocity_command_is_capped_at_speed_and_heading_follows():
     floor = Floor(EMPTY, [robot("r0", 5.0, 5.0, speed=1.0)])
     floor.command_velocity("r0", (0.0, 3.0))
