@@ -32,6 +32,7 @@ import tomli_w
 
 from consensus.errors import UsageError
 from swarm.scenario import Scenario, loads
+from swarm.schema import shown
 from swarm.world import EPS, Point, Roadmap
 
 SPACING = 3.0
@@ -50,12 +51,14 @@ def with_robots(text: str, source: str, robots: int) -> tuple[Scenario, str]:
             f"--robots {robots}: {source} names every link of its {len(listed)} robots "
             '([network] topology = "edges"); list the robots in the file instead'
         )
-    document["robots"] = listed[:robots] + _copies(base, listed, robots)
+    document["robots"] = listed[:robots] + _copies(base, listed, robots, source)
     scaled = tomli_w.dumps(document)
     return loads(scaled, f"{source} with --robots {robots}"), scaled
 
 
-def _copies(base: Scenario, listed: list[dict[str, Any]], robots: int) -> list[dict[str, Any]]:
+def _copies(
+    base: Scenario, listed: list[dict[str, Any]], robots: int, source: str
+) -> list[dict[str, Any]]:
     """The entries of the robots beyond those listed: copies in turn, on free floor."""
     if robots <= len(listed):
         return []
@@ -63,11 +66,28 @@ def _copies(base: Scenario, listed: list[dict[str, Any]], robots: int) -> list[d
     copies = []
     for n in range(len(listed), robots):
         original = listed[n % len(listed)]
+        copy_id = _copy_id(base, n, source, robots)
         spot = free_spot(roadmap, base.robots[n % len(listed)].position, placed)
-        copy_id = f"{original['id']}~{n // len(listed)}"
         copies.append({**original, "id": copy_id, "position": list(spot)})
         placed.append(spot)
     return copies
+
+
+def _copy_id(base: Scenario, n: int, source: str, robots: int) -> str:
+    """The id of robot ``n`` of the grown roster (module doc), unless a listed robot has it
+    already: copies of different robots never share a name, but a listed ``amr-1~1``
+    takes the first copy of ``amr-1``'s.  Refused, naming both, not renamed: the copies'
+    names are how a reader finds their originals."""
+    k, original = n // len(base.robots), n % len(base.robots)
+    copy_id = f"{base.robots[original].id}~{k}"
+    taken = next((j for j, r in enumerate(base.robots) if r.id == copy_id), None)
+    if taken is not None:
+        raise UsageError(
+            f"--robots {robots}: copy {k} of robots[{original}] "
+            f"({shown(base.robots[original].id)}) would be named {shown(copy_id)}, "
+            f"the id of robots[{taken}] in {source}; rename that robot"
+        )
+    return copy_id
 
 
 def free_spot(roadmap: Roadmap, origin: Point, placed: Sequence[Point]) -> Point:

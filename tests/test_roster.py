@@ -101,3 +101,15 @@ def test_swarm_run_refuses_a_bad_count_in_one_line(capsys):
     assert capsys.readouterr().err.strip() == (
         "swarm: --robots: expected a positive whole number, got 0"
     )
+
+
+def test_a_copy_named_like_a_listed_robot_is_refused_naming_both(tmp_path, capsys):
+    robot = '[[robots]]\nid = "{}"\nposition = [{}, 5.0]\nspeed = 1.0\nskills = ["pick"]\n'
+    path = tmp_path / "mine.toml"
+    path.write_text(robot.format("amr-1", 5.0) + robot.format("amr-1~1", 8.0), encoding="utf-8")
+    assert main(["run", "--sim", str(path), "--robots", "3"]) == 2
+    assert capsys.readouterr().err == (
+        f'swarm: --robots 3: copy 1 of robots[0] ("amr-1") would be named "amr-1~1", '
+        f"the id of robots[1] in {path}; rename that robot\n"
+    )
+    assert len(with_robots(path.read_text(), str(path), 2)[0].robots) == 2  # no copy, no clash
