@@ -27,7 +27,15 @@ from consensus.async_cbba import AsyncConfig
 from consensus.errors import UsageError
 from consensus.fleet import PRIORITY_VALUE
 from netsim.links import LinkModel
-from swarm.scenario import Scenario, ScenarioError, load, loads
+from swarm.scenario import (
+    MAX_STREAM_TASKS,
+    STREAM_ID,
+    Scenario,
+    ScenarioError,
+    load,
+    loads,
+    stream_id,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((REPO / "experiments" / "scenarios").glob("*.toml"))
@@ -186,6 +194,33 @@ BAD = [
         id="task_rate-neg",
     ),
     pytest.param(
+        doc(scenario={"duration_s": "inf"}),
+        "scenario.duration_s: expected a positive number, got Infinity",
+        id="duration_s-inf",
+    ),
+    pytest.param(
+        doc(scenario={"duration_s": "nan"}),
+        "scenario.duration_s: expected a positive number, got NaN",
+        id="duration_s-nan",
+    ),
+    pytest.param(
+        doc(scenario={"task_rate_per_s": "nan"}),
+        "scenario.task_rate_per_s: expected a number >= 0, got NaN",
+        id="task_rate-nan",
+    ),
+    pytest.param(
+        doc(scenario={"task_rate_per_s": "1e7", "duration_s": "0.5"}),
+        "scenario.task_rate_per_s: expected a stream of at most 500 tasks over the 0.5 s run "
+        "(a rate <= 1e+03), got 10000000.0",
+        id="task_rate-beyond-the-tables",
+    ),
+    pytest.param(
+        doc(scenario={"task_rate_per_s": "16.7"}),
+        "scenario.task_rate_per_s: expected a stream of at most 500 tasks over the 30 s run "
+        "(a rate <= 16.7), got 16.7",
+        id="task_rate-just-beyond-the-tables",
+    ),
+    pytest.param(
         doc(allocation={"bundle_limit": "0"}),
         "allocation.bundle_limit: expected an integer >= 1, got 0",
         id="bundle_limit-zero",
@@ -238,6 +273,49 @@ BAD = [
         doc([robot(0, id='""')]),
         'robots[0].id: expected a non-empty string, got ""',
         id="robot-id-empty",
+    ),
+    pytest.param(
+        doc([robot(0), robot(1, id='"amr/1"')]),
+        'robots[1].id: expected a name usable as a file name (no "/" or NUL), got "amr/1"',
+        id="robot-id-slash",
+    ),
+    pytest.param(
+        doc([robot(0, id='"a\\u0000b"')]),
+        'robots[0].id: expected a name usable as a file name (no "/" or NUL), got "a\\u0000b"',
+        id="robot-id-nul",
+    ),
+    pytest.param(
+        doc([robot(0, id='".."')]),
+        'robots[0].id: expected a name usable as a file name (not starting with "."), got ".."',
+        id="robot-id-dotdot",
+    ),
+    pytest.param(
+        doc([robot(0, id='"."')]),
+        'robots[0].id: expected a name usable as a file name (not starting with "."), got "."',
+        id="robot-id-dot",
+    ),
+    pytest.param(
+        doc([robot(0), robot(1, id='".r0"')]),
+        'robots[1].id: expected a name usable as a file name (not starting with "."), got ".r0"',
+        id="robot-id-hidden-temp-name",
+    ),
+    pytest.param(
+        doc([robot(0, id=f'"{"é" * 101}"')]),
+        "robots[0].id: expected a name usable as a file name (at most 200 bytes in UTF-8), "
+        'got "' + "\\u00e9" * 101 + '"',
+        id="robot-id-too-long",
+    ),
+    pytest.param(
+        doc([robot(0), robot(1, id='"world"')]),
+        "robots[1].id: expected a name the run does not use for itself "
+        '(not world, world-pub, world-cmd, launcher), got "world"',
+        id="robot-id-world",
+    ),
+    pytest.param(
+        doc([robot(0, id='"launcher"')]),
+        "robots[0].id: expected a name the run does not use for itself "
+        '(not world, world-pub, world-cmd, launcher), got "launcher"',
+        id="robot-id-launcher",
     ),
     pytest.param(
         doc([robot(0), robot(1), robot(0)]),
@@ -319,6 +397,16 @@ BAD = [
         "robots[0].battery: expected a number from 0 to 100, got true",
         id="battery-bool",
     ),
+    pytest.param(
+        doc([robot(0, kind="5")]),
+        "robots[0].kind: expected one of amr | arm | drone, got 5",
+        id="kind-int",
+    ),
+    pytest.param(
+        doc([robot(0), robot(1, kind='"dron"')]),
+        'robots[1].kind: expected one of amr | arm | drone, got "dron"',
+        id="kind-unknown",
+    ),
     # -- [[tasks]]
     pytest.param(
         doc(tasks=[task(0, id=None)]),
@@ -329,6 +417,12 @@ BAD = [
         doc(tasks=[task(0), task(1), task(1)]),
         'tasks[2].id: expected an id not used before, got "t1"',
         id="task-id-duplicate",
+    ),
+    pytest.param(
+        doc(tasks=[task(0), task(1, id='"s001"')], scenario={"task_rate_per_s": "0.3"}),
+        "tasks[1].id: expected an id outside the task stream's s000, s001, ... "
+        '(scenario.task_rate_per_s > 0), got "s001"',
+        id="task-id-of-the-stream",
     ),
     pytest.param(
         doc(tasks=[task(0, skill=None)]),
@@ -432,6 +526,24 @@ BAD = [
         id="window-latest-nan",
     ),
     pytest.param(
+        doc(tasks=[task(0, window="[0.0, 10.0]", arrival_s="50.0")]),
+        "tasks[0].window: expected [earliest, latest] with latest >= arrival_s (50), "
+        "got [0.0, 10.0]",
+        id="window-closes-before-arrival",
+    ),
+    pytest.param(
+        doc(tasks=[task(0, window="[-100, -50]")]),
+        "tasks[0].window: expected [earliest, latest] with 0 <= earliest <= latest, "
+        "got [-100, -50]",
+        id="window-negative",
+    ),
+    pytest.param(
+        doc(tasks=[task(0, window="[-5.0, 10.0]")]),
+        "tasks[0].window: expected [earliest, latest] with 0 <= earliest <= latest, "
+        "got [-5.0, 10.0]",
+        id="window-starts-negative",
+    ),
+    pytest.param(
         doc(tasks=[task(0, window="[0.0, 9.0]", deadline="9.0")]),
         "tasks[0].deadline: give either window or deadline, not both",
         id="window-and-deadline",
@@ -507,6 +619,24 @@ BAD = [
         doc(world={"obstacles": "5"}),
         "world.obstacles: expected an array of polygons, got 5",
         id="obstacles-int",
+    ),
+    pytest.param(
+        doc(world={"obstacles": "[[[20.0, 5.0], [21.0, 6.0], [22.0, 7.0]]]"}),
+        "world.obstacles[0]: expected a simple polygon with positive area, "
+        "got [[20.0, 5.0], [21.0, 6.0], [22.0, 7.0]]",
+        id="obstacle-collinear",
+    ),
+    pytest.param(
+        doc(world={"obstacles": "[[[1, 1], [2, 1], [2, 2]], [[0, 0], [2, 2], [2, 0], [0, 2]]]"}),
+        "world.obstacles[1]: expected a simple polygon with positive area, "
+        "got [[0, 0], [2, 2], [2, 0], [0, 2]]",
+        id="obstacle-self-crossing",
+    ),
+    pytest.param(
+        doc(world={"obstacles": "[[[0, 0], [2, 0], [1, 0], [1, 1]]]"}),
+        "world.obstacles[0]: expected a simple polygon with positive area, "
+        "got [[0, 0], [2, 0], [1, 0], [1, 1]]",
+        id="obstacle-spike",
     ),
     pytest.param(
         doc(world={"docks": "[[1.0]]"}),
@@ -616,6 +746,20 @@ def test_bad_obstacle_polygon_names_the_obstacle(tmp_path: Path) -> None:
 def test_bad_obstacle_polygon_is_refused(tmp_path: Path) -> None:
     message = error_of(tmp_path, doc(world={"obstacles": "[[1.0, 2.0]]"}))
     assert "world.obstacles[0]" in message and "got [1.0, 2.0]" in message
+
+
+@pytest.mark.parametrize(
+    "obstacle",
+    [
+        "[[8, 2], [12, 2], [12, 8], [8, 8], [8, 7], [11, 7], [11, 3], [8, 3]]",  # concave U
+        "[[2, 2], [2, 1], [1, 1]]",  # clockwise
+        "[[0, 0], [4, 0], [4, 4], [2, 0.001], [0, 4]]",  # a deep notch
+    ],
+    ids=["concave", "clockwise", "notch"],
+)
+def test_simple_obstacles_load(tmp_path: Path, obstacle: str) -> None:
+    text = doc(world={"obstacles": f"[{obstacle}]"}, tasks=[task(0, position="[30.0, 15.0]")])
+    assert len(load_text(tmp_path, text).world.obstacles) == 1
 
 
 def test_bad_world_size_is_shown_as_written(tmp_path: Path) -> None:
@@ -731,6 +875,12 @@ def test_explicit_value_wins_over_priority(tmp_path: Path) -> None:
         pytest.param({"window": "[2.0, 8.0]", "arrival_s": "1.0"}, (2.0, 8.0), id="window"),
         pytest.param({"window": "[2.0, inf]"}, (2.0, math.inf), id="window-open"),
         pytest.param({"window": "[3, 3]"}, (3.0, 3.0), id="window-point-ints"),
+        pytest.param(
+            {"window": "[0.0, 50.0]", "arrival_s": "50.0"}, (0.0, 50.0), id="window-ends-at-arrival"
+        ),
+        pytest.param(
+            {"window": "[0.0, inf]", "arrival_s": "50.0"}, (0.0, math.inf), id="window-open-late"
+        ),
     ],
 )
 def test_start_window_mapping(
@@ -793,6 +943,39 @@ def test_written_values_are_read(tmp_path: Path) -> None:
     assert s.world.docks == ((0.5, 0.5),)
     assert s.network.link == LinkModel.from_config({"latency_ms": 5, "loss": 0.1})
     assert s.network.link.loss == 0.1 and s.network.link.latency.mean_ms == 5.0
+
+
+def test_robot_kinds_are_kept_by_id_for_the_robots_that_name_one(tmp_path: Path) -> None:
+    text = doc([robot(0, kind='"drone"'), robot(1), robot(2, kind='"arm"')])
+    assert load_text(tmp_path, text).kinds == {"r0": "drone", "r2": "arm"}
+    assert load_text(tmp_path, doc([robot(0)])).kinds == {}
+
+
+@pytest.mark.parametrize(
+    "robot_id", ["röbot-1", "機械-7", "amr-1~1", "a.b", "x" * 200, "world-2", "trace"]
+)
+def test_robot_ids_that_are_file_names_are_accepted(tmp_path: Path, robot_id: str) -> None:
+    text = doc([robot(0, id=f'"{robot_id}"')])
+    assert load_text(tmp_path, text).robots[0].id == robot_id
+
+
+def test_swarm_run_refuses_a_robot_id_with_a_slash_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from swarm.cli import main
+
+    path = tmp_path / "scenario.toml"
+    path.write_text(doc([robot(0), robot(1, id='"amr/1"')]), encoding="utf-8")
+    assert main(["run", "--sim", str(path)]) == 2  # --sim: nothing is started either way
+    assert capsys.readouterr().err == (
+        f"swarm: {path}: robots[1].id: expected a name usable as a file name "
+        '(no "/" or NUL), got "amr/1"\n'
+    )
+
+
+def test_task_ids_name_no_file_and_are_free(tmp_path: Path) -> None:
+    tasks = [task(0, id='"bay/3"'), task(1, id='".."'), task(2, id='"world"')]
+    assert [t.id for t in load_text(tmp_path, doc(tasks=tasks)).tasks] == ["bay/3", "..", "world"]
 
 
 def test_max_payload_may_be_written_as_inf(tmp_path: Path) -> None:
@@ -893,25 +1076,83 @@ def test_edges_are_kept_by_id_whatever_the_topology(tmp_path: Path) -> None:
 def test_the_poisson_stream_copies_listed_kinds_at_exponential_gaps() -> None:
     shipped = load(REPO / "experiments" / "scenarios" / "warehouse.toml")
     assert shipped.task_rate_per_s == 0.3 and len(shipped.tasks) == 15, "allocate: listed only"
-    long = dataclasses.replace(shipped, duration_s=4000.0).streamed()
+    long = dataclasses.replace(shipped, duration_s=1600.0).streamed()
     stream = long.tasks[15:]
     assert [t.id for t in stream[:3]] == ["s000", "s001", "s002"]
     arrivals = [t.arrival for t in stream]
-    assert arrivals == sorted(arrivals) and 0 < arrivals[0] and arrivals[-1] < 4000.0
+    assert arrivals == sorted(arrivals) and 0 < arrivals[0] and arrivals[-1] < 1600.0
     gaps = [b - a for a, b in zip([0.0, *arrivals], arrivals)]
-    assert len(stream) == pytest.approx(0.3 * 4000, rel=0.1)
+    assert len(stream) == pytest.approx(0.3 * 1600, rel=0.1)
     assert sum(gaps) / len(gaps) == pytest.approx(1 / 0.3, rel=0.1)
     kinds = {t.id: t for t in shipped.tasks}
     for t in stream[:50]:
         kind = next(k for k in kinds.values() if k.position == t.position and k.skill == t.skill)
         assert (t.value, t.duration, t.payload) == (kind.value, kind.duration, kind.payload)
         assert t.earliest - t.arrival == pytest.approx(kind.earliest - kind.arrival)
-    assert dataclasses.replace(shipped, duration_s=4000.0).streamed() == long, "seeded"
-    other = dataclasses.replace(shipped, duration_s=4000.0, seed=43).streamed()
+    assert dataclasses.replace(shipped, duration_s=1600.0).streamed() == long, "seeded"
+    other = dataclasses.replace(shipped, duration_s=1600.0, seed=43).streamed()
     assert [t.arrival for t in other.tasks[15:25]] != arrivals[:10]
     assert shipped.streamed(0.0).tasks == shipped.tasks
     still = dataclasses.replace(shipped, task_rate_per_s=0.0)
     assert still.streamed() is still
+
+
+STREAM_CLASH = """
+[scenario]
+task_rate_per_s = 0.3
+[[robots]]
+id = "r0"
+position = [5.0, 5.0]
+speed = 1.0
+skills = ["pick"]
+[[robots]]
+id = "r1"
+position = [8.0, 5.0]
+speed = 1.0
+skills = ["pick"]
+[[tasks]]
+id = "t0"
+position = [10.0, 10.0]
+skill = "pick"
+[[tasks]]
+id = "s001"
+position = [12.0, 10.0]
+skill = "pick"
+"""
+
+
+@pytest.mark.parametrize("until", [[], ["--until", "2"]], ids=["horizon", "until-2"])
+def test_swarm_sim_refuses_a_listed_stream_id_naming_file_and_task_whatever_the_horizon(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], until: list[str]
+) -> None:
+    from swarm.cli import main
+
+    path = tmp_path / "m.toml"
+    path.write_text(STREAM_CLASH, encoding="utf-8")
+    assert main(["sim", str(path), *until]) == 2
+    assert capsys.readouterr().err == (
+        f"swarm: {path}: tasks[1].id: expected an id outside the task stream's s000, s001, "
+        '... (scenario.task_rate_per_s > 0), got "s001"\n'
+    )
+
+
+def test_stream_ids_are_free_without_a_stream_and_the_stream_keeps_to_its_own() -> None:
+    still = loads(STREAM_CLASH.replace("task_rate_per_s = 0.3", "task_rate_per_s = 0.0"))
+    assert [t.id for t in still.tasks] == ["t0", "s001"]
+    assert all(STREAM_ID.fullmatch(stream_id(n)) for n in (0, 7, 999, 1000, 123456))
+    assert not any(STREAM_ID.fullmatch(i) for i in ("t0", "s", "s01a", "S001", "s-1", "x001"))
+
+
+def test_a_stream_as_wide_as_the_cap_is_drawn_and_a_longer_horizon_refused() -> None:
+    text = doc(scenario={"task_rate_per_s": "50", "duration_s": "10"})
+    scenario = loads(text, "cap.toml")  # 50 / s over 10 s: 500 expected, the cap
+    assert len(scenario.streamed().tasks) == pytest.approx(1 + MAX_STREAM_TASKS, rel=0.1)
+    with pytest.raises(ScenarioError) as caught:
+        scenario.streamed(10.1)  # a horizon asked for by a run (swarm sim --until)
+    assert str(caught.value) == (
+        "cap.toml: scenario.task_rate_per_s: expected a stream of at most 500 tasks over "
+        "the 10.1 s run (a rate <= 49.5), got 50.0"
+    )
 
 
 def test_a_stream_without_tasks_to_copy_is_refused(tmp_path: Path) -> None:
