@@ -155,7 +155,16 @@ class Delay:
 
     @property
     def mean_ms(self) -> float:
-        """The configured mean (a normal's untruncated mean; a heavy Pareto's median)."""
+        """The configured mean (a normal's untruncated mean; a heavy Pareto's median);
+        inf when it exceeds any float, as a legitimate heavy tail's may (a lognormal's
+        ``mu = 1000``, a Pareto's ``shape = 0.0005``): a reordered copy held back that
+        long is simply never delivered within a run."""
+        try:
+            return self._mean_ms()
+        except OverflowError:  # math.exp or ** beyond the largest float
+            return math.inf
+
+    def _mean_ms(self) -> float:
         p = self.parameters
         if self.dist == "uniform":
             return (p[0] + p[1]) / 2.0

@@ -60,6 +60,10 @@ Accounting: every frame offered to a link is ``sent``; it is then dropped (by
 reason: partition, loss, burst, loss_burst, down, malformed) or ``delivered``
 (when its robot reads it; copies on the wire, in a buffer not yet read, or at
 a paused robot when the run ends are ``in_flight``);
+a copy whose arrival lies beyond the horizon ``until`` -- or is not finite, as a
+heavy-tailed delay's may be -- can never be delivered within the run: it is
+counted in flight when it is sent and never scheduled, so no event or buffer
+waits on a time the run never reaches (skipping it changes no event's order);
 ``duplicated`` counts extra copies, ``corrupted`` damaged copies (rejected by
 the codec's checksum and counted as dropped "malformed").  The trace is a
 list of JSON-able events (DESIGN §5) and ``trace_digest`` a SHA-256 over their
@@ -125,6 +129,8 @@ class SimConfig:
     is handled alone, the moment it arrives (see "Batched receive")."""
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.until) and self.until >= 0):
+            raise UsageError(f"until: expected a finite number of seconds >= 0, got {self.until}")
         if self.receive_s is not None and not (
             math.isfinite(self.receive_s) and self.receive_s > 0
         ):
@@ -233,6 +239,8 @@ class Simulator:
         self._receive_phases: list[float] = self.phases.tolist()
         self.poll_at: list[float | None] = [None] * fleet.n_robots
         """Virtual time of each robot's scheduled ``poll`` event (None: none scheduled)."""
+        self.past_horizon = 0
+        """Copies sent that arrive, or are read, only after ``until`` (in flight at the end)."""
 
     # -- the event loop ---------------------------------------------------------
     def run(self) -> SimResult:
@@ -270,6 +278,7 @@ class Simulator:
             sum(1 for e in self.heap if e[2] == "deliver")
             + sum(len(waiting) for waiting in self.paused if waiting)
             + sum(len(waiting) for waiting in self.inbox.values())
+            + self.past_horizon
         )
         return self._result()
 
@@ -548,10 +557,13 @@ class Simulator:
         if reason is not None:
             self._drop(robot, dst, reason)
             return
-        heap, now = self.heap, self.now
+        heap, now, until = self.heap, self.now, self.config.until
         for at, payload, duplicate, corrupted in copies:
             traffic.duplicated += duplicate
             traffic.corrupted += corrupted
+            if not at <= until:  # beyond the horizon, or not finite: never delivered
+                self.past_horizon += 1
+                continue
             if self.batching[dst]:
                 self._buffer(dst, robot, at, payload)
                 continue
@@ -562,9 +574,10 @@ class Simulator:
         """Put a copy arriving at ``at`` in ``dst``'s socket buffer, to be read at the first
         of its receive instants ``phase + n * receive_s`` not before ``at``."""
         receive_s, phase = self.config.receive_s or 0.0, self._receive_phases[dst]
-        n = math.ceil((at - phase) / receive_s)
-        while phase + n * receive_s < at:  # rounding
-            n += 1
+        n = first_instant(phase, receive_s, at)
+        if n is None:
+            self.past_horizon += 1
+            return
         key = (dst, n)
         waiting = self.inbox.get(key)
         if waiting is None:
@@ -601,7 +614,9 @@ class Simulator:
 
     def _result(self) -> SimResult:
         live = self.live()
-        paths = [core.bidder.path if core is not None else [] for core in self.robots]
+        paths: list[Sequence[int]] = [
+            core.bidder.path if core is not None else [] for core in self.robots
+        ]
         allocation = Allocation.from_paths(self.fleet, paths, strict=False)
         quiet_for = self.config.cbba.failure_timeout_s + 2 * self.config.cbba.rebroadcast_s
         settled = self.config.until - self.last_change >= quiet_for
@@ -638,6 +653,25 @@ class Simulator:
             if any(not np.array_equal(rows[0], row) for row in rows[1:]):
                 return False
         return True
+
+
+def first_instant(phase: float, period: float, at: float) -> int | None:
+    """The number ``n`` of the first instant ``phase + n * period`` not before ``at``, for
+    any finite ``at``; None if a float cannot name one (the quotient overflows).
+
+    Rounding in the quotient may leave that instant just short of ``at``, so it steps on.
+    One instant at a time, unless ``period`` is below the float spacing at ``at``: then
+    one more instant rounds back to the same time and the loop would never end, so each
+    step is at least that spacing's worth of instants (a time that far out is past any
+    horizon anyway; ordinary times step by one, exactly as before)."""
+    quotient = (at - phase) / period
+    step = max(1, math.ceil(math.ulp(at) / period))
+    if not math.isfinite(quotient + step):
+        return None
+    n = math.ceil(quotient)
+    while phase + n * period < at:
+        n += step
+    return n
 
 
 def _fault_fields(fault: Fault) -> dict[str, Any]:

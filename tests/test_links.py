@@ -197,6 +197,24 @@ def test_reorder_delay_can_be_configured() -> None:
     assert deliveries[0].at == pytest.approx(1.015)
 
 
+HEAVY_TAILS = [
+    {"dist": "lognormal", "mu": 1000.0, "sigma": 0.5},  # exp(mu) overflows a float
+    {"dist": "pareto", "scale": 10, "shape": 0.0005},  # its median 10 * 2**2000 too
+]
+
+
+@pytest.mark.parametrize("latency", HEAVY_TAILS, ids=lambda v: v["dist"])
+def test_a_mean_beyond_any_float_is_inf_and_a_reordered_copy_arrives_never(
+    latency: dict[str, Any],
+) -> None:
+    """A heavy tail is a legitimate model: its mean (and the default reorder hold-back,
+    3 x the mean) is inf, not an OverflowError, and a held-back copy's arrival is inf."""
+    model = LinkModel.from_config({"latency_ms": latency, "reorder": 1.0})
+    assert model.latency.mean_ms == math.inf and model.reorder_extra_ms == math.inf
+    deliveries, reason = Link(model, numpy.random.default_rng(0)).transmit(FRAME, 1.0)
+    assert reason is None and deliveries[0].at == math.inf
+
+
 # --- bandwidth -----------------------------------------------------------------------
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 from collections import Counter
 from pathlib import Path
 
@@ -36,10 +37,11 @@ from consensus.cbba_fast import consensus
 from consensus.errors import UsageError
 from consensus.fleet import Fleet, Robot, Task
 from consensus.messages import BidTable
+from consensus.robot import NodeConfig
 from experiments.baselines import optimal
 from netsim.faults import FaultSchedule, random_schedule
 from netsim.links import LinkModel
-from netsim.sim import SimConfig, Simulator
+from netsim.sim import SimConfig, Simulator, first_instant
 from netsim.topology import HOLDOFF_CAP_S, RepairRotation, failure_timeout_for, holdoff_for
 from swarm import wire
 from tests.fleets import random_fleet, random_graph
@@ -451,6 +453,62 @@ def test_receive_s_must_be_positive():
     for bad in (0.0, -0.01, math.inf, math.nan):
         with pytest.raises(UsageError, match="receive_s"):
             SimConfig(receive_s=bad)
+
+
+def test_until_must_be_finite():
+    for bad in (math.inf, -math.inf, math.nan, -1.0):
+        with pytest.raises(UsageError, match="until"):
+            SimConfig(until=bad)
+
+
+@pytest.mark.parametrize(
+    "at", [0.0, 0.013, 0.5, 7.3, 59.99, 1e6 + 0.01, 1e17, 1e300, sys.float_info.max]
+)
+@pytest.mark.parametrize(("phase", "period"), [(0.0, 0.02), (0.037, 0.02), (0.01, 0.25)])
+def test_first_instant_is_the_first_not_before_any_finite_arrival(at, phase, period):
+    """Exactly the first instant for ordinary times (as the plain ``n += 1`` loop gave),
+    and an answer rather than a hang where one instant is below the float spacing;
+    None where no float instant can be named."""
+    n = first_instant(phase, period, at)
+    if n is None:
+        assert not math.isfinite((at - phase) / period)
+        return
+    assert phase + n * period >= at
+    if at < 1e15:
+        assert phase + (n - 1) * period < at
+        plain = math.ceil((at - phase) / period)
+        while phase + plain * period < at:
+            plain += 1
+        assert n == plain
+
+
+HEAVY_LINKS = {
+    "lognormal-inf": {"latency_ms": {"dist": "lognormal", "mu": 1000.0, "sigma": 0.5}},
+    "jitter-1e300": {"jitter_ms": 1e300},
+    "pareto-0.01": {"latency_ms": {"dist": "pareto", "scale": 10, "shape": 0.01}},
+    "lognormal-reorder": {
+        "latency_ms": {"dist": "lognormal", "mu": 1000.0, "sigma": 0.5},
+        "reorder": 0.5,
+    },
+}
+
+
+@pytest.mark.parametrize("ledger", [False, True], ids=["cbba", "ledger"])
+@pytest.mark.parametrize("receive_s", [0.02, None], ids=["batched", "per-frame"])
+@pytest.mark.parametrize("table", HEAVY_LINKS.values(), ids=HEAVY_LINKS.keys())
+def test_a_copy_arriving_past_the_horizon_is_in_flight_not_scheduled(table, receive_s, ledger):
+    """Heavy-tailed delays (inf, or finite but astronomically late) neither crash nor
+    hang the run: such a copy is counted in flight and every message is accounted for."""
+    fleet = random_fleet(1, 2, 1, tight=False)
+    config = SimConfig(until=10.0, receive_s=receive_s, ledger=NodeConfig() if ledger else None)
+    sim = Simulator(
+        fleet, nx.complete_graph(2), 1, wire.encode, wire.decode, seed=3,
+        link=LinkModel.from_config(table), config=config,
+    )  # fmt: skip
+    traffic = sim.run().traffic
+    assert traffic.sent > 0 and traffic.in_flight > 0
+    assert accounted(traffic)
+    assert all(at <= 10.0 for at, _, kind, _ in sim.heap if kind in ("deliver", "receive"))
 
 
 def test_delivered_delays_follow_the_configured_distribution():
