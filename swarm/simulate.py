@@ -5,7 +5,8 @@ schedule, and shapes the result into the JSON summary of the netsim issue:
 ``converged``, ``converged_at_s``, ``assignment``, ``paths``, ``start_times``,
 ``score`` (robots alive at the end), ``messages`` {sent, delivered, dropped,
 duplicated, corrupted}, ``bytes``, ``trace_digest``, plus ``live``, ``events``,
-``seed``, ``until`` and ``wall_s``.
+``seed``, ``until`` and ``wall_s``; with the ledger, ``ledger``
+(``ledger_summary``: null figures when no robot is alive at the end).
 """
 
 from __future__ import annotations
@@ -52,18 +53,32 @@ def simulate(
     return result, report
 
 
+LEDGER_COUNTS: tuple[tuple[str, str], ...] = (
+    ("claims_accepted", "claim_accepted"),
+    ("claims_rejected", "claim_rejected"),
+    ("completions", "complete_accepted"),
+    ("completions_rejected", "complete_rejected"),
+    ("expiries", "expire_accepted"),
+    ("reassignments", "reassignments"),
+)
+"""Summary key -> the replica's counter it reports."""
+
+
 def ledger_summary(sim: Simulator) -> dict[str, Any]:
-    """Claims, commits, rejections and reassignments, from the most advanced replica."""
+    """Claims, commits, rejections and reassignments, from the most advanced replica
+    alive at the end (``replica``: its robot).  A replica is a live robot's applied
+    ledger; when every robot is down there is none to read, so ``replica`` and every
+    figure read from it are None -- unknown, not zero: the claims committed before the
+    crashes are in the robots' durable logs, which nobody applies until a restart."""
     cores = [c for c in sim.robots if c is not None]
+    if not cores:
+        unknown = [key for key, _ in LEDGER_COUNTS]
+        unknown += ["committed_entries", "tasks_done", "leader", "term", "voters"]
+        return {"replica": None, **dict.fromkeys(unknown), "checked": sim.config.check}
     replica = max(cores, key=lambda c: len(c.applied))
-    counts = replica.counts
     return {
-        "claims_accepted": counts["claim_accepted"],
-        "claims_rejected": counts["claim_rejected"],
-        "completions": counts["complete_accepted"],
-        "completions_rejected": counts["complete_rejected"],
-        "expiries": counts["expire_accepted"],
-        "reassignments": counts["reassignments"],
+        "replica": replica.id,
+        **{key: replica.counts[counter] for key, counter in LEDGER_COUNTS},
         "committed_entries": len(replica.applied),
         "tasks_done": sum(1 for t in sim.fleet.tasks if replica.ledger.task_status(t.id) == "done"),
         "leader": replica.raft.leader,

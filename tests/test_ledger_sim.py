@@ -250,6 +250,45 @@ def test_swarm_sim_ledger_reports_claims_commits_rejections_reassignments(capsys
     assert ledger["checked"] is True and ledger["tasks_done"] == ledger["completions"]
 
 
+TWO_ROBOTS = """
+[[robots]]
+id = "r0"
+position = [5.0, 5.0]
+speed = 1.0
+skills = ["pick"]
+[[robots]]
+id = "r1"
+position = [8.0, 5.0]
+speed = 1.0
+skills = ["pick"]
+[[tasks]]
+id = "t0"
+position = [10.0, 10.0]
+skill = "pick"
+"""
+
+
+def test_swarm_sim_ledger_with_every_robot_down_reports_no_replica(tmp_path, capsys):
+    """Every robot crashed: no replica is alive to read the ledger from, so the summary
+    says so (None: unknown) instead of failing on an empty ``max``."""
+    from swarm.cli import main
+
+    crashes = "".join(
+        f'[[faults]]\nat = 1.0\nkind = "crash"\nrobot = "{robot}"\n' for robot in ("r0", "r1")
+    )
+    path = tmp_path / "all-down.toml"
+    path.write_text(TWO_ROBOTS + crashes)
+    code = main(["sim", str(path), "--ledger", "--until", "5", "--json"])
+    report = json.loads(capsys.readouterr().out)
+    assert code == 0 and report["live"] == []
+    ledger = report["ledger"]
+    assert ledger["replica"] is None and ledger["checked"] is True
+    assert all(value is None for key, value in ledger.items() if key != "checked"), ledger
+    alive = main(["sim", str(path), "--ledger", "--until", "0.5", "--json"])
+    assert alive == 0
+    assert json.loads(capsys.readouterr().out)["ledger"]["replica"] in ("r0", "r1")
+
+
 @pytest.mark.parametrize("seed", [1, 2])
 def test_batch_claims_skip_only_rivals_that_cannot_win_and_keep_the_score(seed: int):
     """The 20-robot batch of ``bench live``, simulated with the ledger: a robot claims
