@@ -37,6 +37,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _parser() -> argparse.ArgumentParser:
     from experiments.allocate import ALGORITHMS
+    from experiments.flags import seconds
 
     parser = argparse.ArgumentParser(prog="swarm", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -49,7 +50,7 @@ def _parser() -> argparse.ArgumentParser:
     sim = sub.add_parser("sim", help="run a scenario in the deterministic simulator")
     sim.add_argument("scenario")
     sim.add_argument("--seed", type=int, default=None, help="default: the scenario's seed")
-    sim.add_argument("--until", type=float, default=None, help="virtual seconds")
+    sim.add_argument("--until", type=seconds, default=None, help="virtual seconds")
     sim.add_argument("--trace", default=None, help="write the JSONL trace here")
     sim.add_argument("--json", action="store_true")
     sim.add_argument("--ledger", action="store_true", help="also run Raft + the claim ledger")

@@ -12,6 +12,7 @@ duplicated, corrupted}, ``bytes``, ``trace_digest``, plus ``live``, ``events``,
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
@@ -40,8 +41,9 @@ def simulate(
     """Run the scenario; return the raw result and the JSON summary."""
     seed = scenario.seed if seed is None else seed
     until = scenario.duration_s if until is None else until
-    if not until > 0:
+    if not (math.isfinite(until) and until > 0):
         raise UsageError(f"--until: expected a positive number of seconds, got {until}")
+    _refuse_too_many_tasks(scenario, until)
     config = replace(config or SimConfig(), until=until)
     sim = simulator(scenario, seed=seed, faults=faults, config=config)
     began = time.perf_counter()
@@ -51,6 +53,34 @@ def simulate(
     if config.ledger is not None:
         report["ledger"] = ledger_summary(sim)
     return result, report
+
+
+MAX_TASKS = 5000
+"""Most tasks ``swarm sim`` takes, streamed ones included.  The fleet keeps a distance
+for every pair of tasks (``consensus.fleet.Fleet``: about 40 bytes a pair at its peak
+while it computes them -- 0.4 GB at 3,000 tasks, 1.4 GB at 6,000, 36 GB at the 30,000
+that ``warehouse.toml --until 100000`` streams), and every CBBA table is as wide as
+the task list, so traffic grows with its square (a 3,000 s warehouse run, 961 tasks,
+encodes 1 GB).  At this cap a run needs about 2 GB."""
+
+
+def _refuse_too_many_tasks(scenario: Scenario, until: float) -> None:
+    """UsageError, before any memory is spent, when the run would exceed ``MAX_TASKS``;
+    with a task stream it is the horizon that sets the count, so it names ``--until``."""
+    count = len(scenario.tasks)
+    if count <= MAX_TASKS:
+        return
+    rate = scenario.task_rate_per_s
+    if rate > 0:
+        raise UsageError(
+            f"--until: {until:g} s streams {count} tasks at task_rate_per_s {rate:g}; "
+            f"swarm sim takes at most {MAX_TASKS} (a distance for every pair of tasks), "
+            f"e.g. --until {0.95 * MAX_TASKS / rate:.0f}"  # 5 % below: Poisson, listed tasks
+        )
+    raise UsageError(
+        f"tasks: {count} tasks; swarm sim takes at most {MAX_TASKS} "
+        "(a distance for every pair of tasks)"
+    )
 
 
 LEDGER_COUNTS: tuple[tuple[str, str], ...] = (

@@ -511,6 +511,38 @@ def test_a_copy_arriving_past_the_horizon_is_in_flight_not_scheduled(table, rece
     assert all(at <= 10.0 for at, _, kind, _ in sim.heap if kind in ("deliver", "receive"))
 
 
+@pytest.mark.parametrize("until", ["inf", "nan", "-1", "0", "1e400", "soon"])
+def test_swarm_sim_refuses_an_until_that_is_not_a_positive_finite_time(until, capsys):
+    """``--until inf`` ran forever; now it, like any non-positive or non-finite horizon,
+    is argparse's error naming the flag (exit 2), before the scenario is read."""
+    from swarm.cli import main
+
+    with pytest.raises(SystemExit) as stopped:
+        main(["sim", "experiments/scenarios/demo.toml", "--until", until])
+    assert stopped.value.code == 2
+    errors = capsys.readouterr().err.strip().splitlines()
+    assert errors[-1].endswith(
+        f"argument --until: expected a positive number of seconds, got {until!r}"
+    )
+    assert "Traceback" not in "".join(errors)
+
+
+def test_swarm_sim_refuses_a_horizon_streaming_more_tasks_than_it_can_hold(monkeypatch, capsys):
+    """The warehouse's stream over ``--until 100000`` is 30,101 tasks, whose pairwise
+    distances alone need 36 GB: refused in one line naming --until, before the fleet is
+    built.  Shown at a lowered cap so the run it replaces stays small."""
+    from swarm import simulate
+    from swarm.cli import main
+
+    monkeypatch.setattr(simulate, "MAX_TASKS", 100)
+    code = main(["sim", "experiments/scenarios/warehouse.toml", "--until", "1000"])
+    errors = capsys.readouterr().err.splitlines()
+    assert code == 2 and len(errors) == 1, errors
+    assert errors[0].startswith("swarm: --until: 1000 s streams 307 tasks at task_rate_per_s 0.3")
+    assert errors[0].endswith("at most 100 (a distance for every pair of tasks), e.g. --until 317")
+    assert main(["sim", "experiments/scenarios/demo.toml", "--until", "5"]) == 0
+
+
 def test_delivered_delays_follow_the_configured_distribution():
     """KS test on one-way delays measured inside the simulator, in virtual time."""
     mu, sigma = math.log(40.0), 0.5
