@@ -5,12 +5,14 @@ schedule, and shapes the result into the JSON summary of the netsim issue:
 ``converged``, ``converged_at_s``, ``assignment``, ``paths``, ``start_times``,
 ``score`` (robots alive at the end), ``messages`` {sent, delivered, dropped,
 duplicated, corrupted}, ``bytes``, ``trace_digest``, plus ``live``, ``events``,
-``seed``, ``until`` and ``wall_s``.
+``seed``, ``until`` and ``wall_s``; with the ledger, ``ledger``
+(``ledger_summary``: null figures when no robot is alive at the end).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
@@ -39,8 +41,9 @@ def simulate(
     """Run the scenario; return the raw result and the JSON summary."""
     seed = scenario.seed if seed is None else seed
     until = scenario.duration_s if until is None else until
-    if not until > 0:
+    if not (math.isfinite(until) and until > 0):
         raise UsageError(f"--until: expected a positive number of seconds, got {until}")
+    _refuse_too_many_tasks(scenario, until)
     config = replace(config or SimConfig(), until=until)
     sim = simulator(scenario, seed=seed, faults=faults, config=config)
     began = time.perf_counter()
@@ -52,18 +55,60 @@ def simulate(
     return result, report
 
 
+MAX_TASKS = 5000
+"""Most tasks ``swarm sim`` takes, streamed ones included.  The fleet keeps a distance
+for every pair of tasks (``consensus.fleet.Fleet``: about 40 bytes a pair at its peak
+while it computes them -- 0.4 GB at 3,000 tasks, 1.4 GB at 6,000, 36 GB at the 30,000
+that ``warehouse.toml --until 100000`` streams), and every CBBA table is as wide as
+the task list, so traffic grows with its square (a 3,000 s warehouse run, 961 tasks,
+encodes 1 GB).  At this cap a run needs about 2 GB."""
+
+
+def _refuse_too_many_tasks(scenario: Scenario, until: float) -> None:
+    """UsageError, before any memory is spent, when the run would exceed ``MAX_TASKS``;
+    with a task stream it is the horizon that sets the count, so it names ``--until``."""
+    count = len(scenario.tasks)
+    if count <= MAX_TASKS:
+        return
+    rate = scenario.task_rate_per_s
+    if rate > 0:
+        raise UsageError(
+            f"--until: {until:g} s streams {count} tasks at task_rate_per_s {rate:g}; "
+            f"swarm sim takes at most {MAX_TASKS} (a distance for every pair of tasks), "
+            f"e.g. --until {0.95 * MAX_TASKS / rate:.0f}"  # 5 % below: Poisson, listed tasks
+        )
+    raise UsageError(
+        f"tasks: {count} tasks; swarm sim takes at most {MAX_TASKS} "
+        "(a distance for every pair of tasks)"
+    )
+
+
+LEDGER_COUNTS: tuple[tuple[str, str], ...] = (
+    ("claims_accepted", "claim_accepted"),
+    ("claims_rejected", "claim_rejected"),
+    ("completions", "complete_accepted"),
+    ("completions_rejected", "complete_rejected"),
+    ("expiries", "expire_accepted"),
+    ("reassignments", "reassignments"),
+)
+"""Summary key -> the replica's counter it reports."""
+
+
 def ledger_summary(sim: Simulator) -> dict[str, Any]:
-    """Claims, commits, rejections and reassignments, from the most advanced replica."""
+    """Claims, commits, rejections and reassignments, from the most advanced replica
+    alive at the end (``replica``: its robot).  A replica is a live robot's applied
+    ledger; when every robot is down there is none to read, so ``replica`` and every
+    figure read from it are None -- unknown, not zero: the claims committed before the
+    crashes are in the robots' durable logs, which nobody applies until a restart."""
     cores = [c for c in sim.robots if c is not None]
+    if not cores:
+        unknown = [key for key, _ in LEDGER_COUNTS]
+        unknown += ["committed_entries", "tasks_done", "leader", "term", "voters"]
+        return {"replica": None, **dict.fromkeys(unknown), "checked": sim.config.check}
     replica = max(cores, key=lambda c: len(c.applied))
-    counts = replica.counts
     return {
-        "claims_accepted": counts["claim_accepted"],
-        "claims_rejected": counts["claim_rejected"],
-        "completions": counts["complete_accepted"],
-        "completions_rejected": counts["complete_rejected"],
-        "expiries": counts["expire_accepted"],
-        "reassignments": counts["reassignments"],
+        "replica": replica.id,
+        **{key: replica.counts[counter] for key, counter in LEDGER_COUNTS},
         "committed_entries": len(replica.applied),
         "tasks_done": sum(1 for t in sim.fleet.tasks if replica.ledger.task_status(t.id) == "done"),
         "leader": replica.raft.leader,
