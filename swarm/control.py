@@ -15,6 +15,15 @@ floods an ``EStop`` message to its peers, then stops at once.  kill, pause
 and resume are signals to the agent's PID (SIGKILL, SIGSTOP, SIGCONT).
 Every control action is recorded in ``RUN/trace/launcher.jsonl``.
 
+A robot's health in ``swarm status`` (``Control.health``) is its status file's
+word (operational, charging, stopped) unless the launcher knows better: a
+robot whose process has ended is *failed*; one the launcher paused (SIGSTOP,
+by ``swarm pause`` or the schedule) and has not resumed is *paused* -- a
+stopped process cannot write its status, so its file still says what it was;
+and one whose file says operational or charging but is older than
+``STALE_STATUS_S`` (the agent replaces it every second) is *unresponsive*.
+Only operational and charging robots are live; the rest hold orphaned claims.
+
 The scenario's own ``[[faults]]`` schedule is played by the same loop
 (``swarm.live_faults``): its cuts, loss bursts and clock skews are merged
 into ``net.json`` beside the manual settings (``swarm net heal`` lifts the
@@ -38,7 +47,11 @@ from consensus.errors import UsageError
 from swarm.live_faults import LiveFaults
 from swarm.submit import TaskSource
 
+LIVE = ("operational", "charging")
+"""The health words of a robot that is working; any other one's claims are orphaned."""
 REQUEST_TIMEOUT_MS = 3000
+STALE_STATUS_S = 5.0
+"""A status file older than this (five missed one-second writes) is not trusted."""
 TRANSITION_EVENTS = {
     "crash": "robot_crashed",
     "restart": "robot_restarted",
@@ -62,6 +75,9 @@ class Control:
         (self.run / "control").write_text(f"tcp://127.0.0.1:{port}")
         home().mkdir(parents=True, exist_ok=True)
         (home() / "current").write_text(str(self.run))
+        self.paused: dict[str, Any] = {}
+        """Robot -> the process the launcher stopped with SIGSTOP and has not resumed
+        (a restart's new process is not paused; a killed one is failed)."""
         self.net: dict[str, Any] = {"blocked": [], "loss": None, "estop": False, "version": 0}
         """The manual settings (``swarm net ...``); ``net.json`` adds the schedule's."""
         self.faults = LiveFaults(launch.scenario.faults, [r.id for r in launch.scenario.robots])
@@ -120,13 +136,30 @@ class Control:
         return reply
 
     def health(self) -> dict[str, Any]:
-        statuses = self.launch.statuses()
+        """Each robot's status, its health as the launcher knows it (module docstring)."""
+        statuses, now = self.launch.statuses(), time.time()
         out = {}
         for robot, proc in sorted(self.launch.procs.items()):
             s = statuses.get(robot, {})
-            state = "failed" if proc.poll() is not None else s.get("health", "operational")
-            out[robot] = {**s, "health": state}
+            out[robot] = {**s, "health": self._health(robot, proc, s, now)}
         return out
+
+    def _health(self, robot: str, proc: Any, status: dict[str, Any], now: float) -> str:
+        if proc.poll() is not None:
+            return "failed"
+        if self.paused.get(robot) is proc:
+            return "paused"
+        word = str(status.get("health", "operational"))
+        if word in LIVE and self._status_age(robot, now) > STALE_STATUS_S:
+            return "unresponsive"
+        return word
+
+    def _status_age(self, robot: str, now: float) -> float:
+        """Seconds since the robot last wrote its status (0 before its first write)."""
+        try:
+            return now - (self.run / "status" / f"{robot}.json").stat().st_mtime
+        except FileNotFoundError:
+            return 0.0
 
     def _partition(self, groups: list[list[str]]) -> dict[str, Any]:
         robots = set(self.launch.procs)
@@ -166,6 +199,10 @@ class Control:
         fenced itself at once could appear to have fenced while still paused."""
         before = self._now()
         self.launch.transition(kind, robot)
+        if kind == "pause":
+            self.paused[robot] = self.launch.procs[robot]
+        elif kind == "resume":
+            self.paused.pop(robot, None)
         at = before if kind in ("resume", "restart") else self._now()
         self._record(TRANSITION_EVENTS[kind], robot=robot, at=at)
 
@@ -206,11 +243,14 @@ class Control:
 def fleet_health(robots: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """``swarm status``: each robot's health, the leader most live robots follow and
     the highest term, the ledger's task counts and the *orphaned* tasks -- claimed
-    by a robot that has failed or stopped -- as the most up-to-date live replica
-    (longest applied log) sees them."""
-    live = {r: s for r, s in robots.items() if s["health"] in ("operational", "charging")}
+    by a robot that is not live (failed, paused, unresponsive, stopped) -- as the
+    most up-to-date replica (longest applied log) sees them.  That replica is a live
+    one while any is live; with none (after an estop, say) it is the newest last
+    known state, so a stopped fleet still shows its ledger and whose claims it strands."""
+    live = {r: s for r, s in robots.items() if s["health"] in LIVE}
     leaders = Counter(s.get("leader") for s in live.values() if s.get("leader"))
-    newest = max(live.values(), key=lambda s: s.get("applied", 0), default={})
+    replicas = live or robots
+    newest = max(replicas.values(), key=lambda s: s.get("applied") or 0, default={})
     down = {r for r in robots if r not in live}
     return {
         "robots": robots,

@@ -3,7 +3,8 @@
 Theory of operation
 -------------------
 Every second each agent replaces ``RUN/status/ROBOT.json`` (``swarm.agent``);
-twice a second the dashboard reads them all (``Launch.statuses``) and the
+twice a second the dashboard reads them all, with each robot's health as the
+launcher knows it (``Control.health``: failed, paused, unresponsive), and the
 complete lines of the agents' traces (``read_events``), and draws:
 
 * one row per robot: health, battery, Raft role and term, the leader it
@@ -203,7 +204,7 @@ def watch(run: Any, end: float) -> None:
     console, rate = Console(), SendRate()
     with Live(table({}, _left(end)), console=console, refresh_per_second=4) as live:
         while run.running(end):
-            statuses = run.statuses()
+            statuses = run.control.health()  # the launcher knows who is failed or paused
             summary = _summary(run, statuses, rate)
             live.update(Group(table(statuses, _left(end)), Text(summary.line())))
             run.control.serve(0.5)

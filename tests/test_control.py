@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from pathlib import Path
 
@@ -11,7 +12,7 @@ import pytest
 
 from consensus.errors import UsageError
 from swarm.cli import main
-from swarm.control import TRANSITION_EVENTS, Control, fleet_health
+from swarm.control import STALE_STATUS_S, TRANSITION_EVENTS, Control, fleet_health
 
 
 def status(health: str, applied: int, leader: str | None, term: int, **more) -> dict:
@@ -53,6 +54,89 @@ def test_fleet_health_with_every_robot_down():
     assert (view["leader"], view["term"], view["tasks"], view["orphaned"]) == (None, None, {}, [])
 
 
+def test_after_an_estop_the_ledger_and_the_orphans_come_from_the_last_known_state():
+    """Every robot stopped: no live replica is left, so the counts are the newest
+    stopped replica's and every claim it shows is stranded (before: 0 / 0 / 0 and
+    "orphaned: none" while the table still listed each robot's path)."""
+    ledger = {"tasks": {"open": 3, "claimed": 2, "done": 4}, "claims": [["a", "r0"], ["b", "r1"]]}
+    robots = {
+        "r0": status("stopped", 88, None, 3, **ledger),
+        "r1": status("stopped", 80, None, 3, tasks={"open": 9}, claims=[["a", "r0"]]),
+    }
+    view = fleet_health(robots)
+    assert view["tasks"] == {"open": 3, "claimed": 2, "done": 4}, "the longest log"
+    assert view["orphaned"] == ["a", "b"]
+    assert view["health"] == {"stopped": 2} and view["leader"] is None
+
+
+class Proc:
+    def __init__(self, code: int | None = None) -> None:
+        self.code = code
+
+    def poll(self) -> int | None:
+        return self.code
+
+
+def health_of(tmp_path: Path, ages: dict[str, float], procs: dict, statuses: dict) -> Control:
+    """A Control over a fake run: status files ``ages`` seconds old, ``procs``."""
+    (tmp_path / "status").mkdir()
+    for robot, age in ages.items():
+        path = tmp_path / "status" / f"{robot}.json"
+        path.write_text("{}")
+        os.utime(path, (time.time() - age, time.time() - age))
+
+    class Launch:
+        epoch = time.time()
+
+        def __init__(self) -> None:
+            self.procs, self.signals = procs, []
+
+        def statuses(self) -> dict:
+            return statuses
+
+        def transition(self, kind: str, robot: str) -> None:
+            self.signals.append((kind, robot))
+
+    control = object.__new__(Control)  # health and transitions only, no sockets
+    control.launch, control.run, control.paused = Launch(), tmp_path, {}
+    control.log = open(tmp_path / "launcher.jsonl", "a", encoding="utf-8")  # noqa: SIM115
+    return control
+
+
+def test_a_paused_or_silent_robot_is_not_operational_and_its_claims_are_orphaned(tmp_path):
+    """``swarm pause amr-1`` then ``swarm status``: a SIGSTOPped agent cannot write its
+    status, whose file still said operational (applied count frozen, claims not
+    orphaned).  The launcher knows it paused it; a file older than
+    ``STALE_STATUS_S`` is not trusted either.  A resume makes it operational again."""
+    ledger = {"tasks": {"open": 1, "claimed": 2, "done": 0}, "claims": [["a", "r1"], ["b", "r2"]]}
+    statuses = {
+        "r0": status("operational", 88, "r0", 2, **ledger),
+        "r1": status("operational", 64, "r0", 2, **ledger),
+        "r2": status("charging", 70, "r0", 2, **ledger),
+        "r3": status("stopped", 70, None, 2),
+    }
+    procs = {r: Proc() for r in statuses}
+    old = STALE_STATUS_S + 2
+    control = health_of(tmp_path, {"r0": 0.5, "r1": 0.5, "r2": old, "r3": old}, procs, statuses)
+    with control.log:
+        control._transition("pause", "r1")
+        health = {r: s["health"] for r, s in control.health().items()}
+        assert health == {
+            "r0": "operational",
+            "r1": "paused",
+            "r2": "unresponsive",
+            "r3": "stopped",
+        }
+        assert fleet_health(control.health())["orphaned"] == ["a", "b"]
+        control._transition("resume", "r1")
+        assert control.health()["r1"]["health"] == "operational"
+        control._transition("pause", "r1")
+        procs["r1"] = Proc()  # crashed and restarted: a new process, not paused
+        assert control.health()["r1"]["health"] == "operational"
+        procs["r1"].code = -9
+        assert control.health()["r1"]["health"] == "failed"
+
+
 def test_a_resume_is_stamped_before_its_signal_and_a_pause_after(tmp_path):
     """The trace checker reads the launcher's records against the robot's own
     events: a robot can log nothing after its pause's record nor before its
@@ -63,6 +147,7 @@ def test_a_resume_is_stamped_before_its_signal_and_a_pause_after(tmp_path):
     class Launch:
         epoch = time.time()
         signalled: dict[str, float] = {}
+        procs = {"r0": object()}
 
         def transition(self, kind: str, robot: str) -> None:
             time.sleep(0.02)
@@ -70,7 +155,7 @@ def test_a_resume_is_stamped_before_its_signal_and_a_pause_after(tmp_path):
             time.sleep(0.02)
 
     control = object.__new__(Control)  # only the recording half, no sockets
-    control.launch = launch = Launch()
+    control.launch, control.paused = (launch := Launch()), {}
     with open(tmp_path / "launcher.jsonl", "a", encoding="utf-8") as control.log:
         for kind in ("pause", "resume", "crash", "restart"):
             control._transition(kind, "r0")
