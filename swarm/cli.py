@@ -248,10 +248,7 @@ def _status(args: argparse.Namespace) -> int:
 def _request(args: argparse.Namespace, message: dict[str, Any]) -> dict[str, Any]:
     from swarm.control import request
 
-    try:
-        return request(message, args.run)
-    except FileNotFoundError:
-        raise UsageError("no running swarm found (start one with: swarm run)") from None
+    return request(message, args.run)  # a bad or missing run directory: UsageError
 
 
 def _submit(args: argparse.Namespace) -> int:

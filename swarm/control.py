@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import time
 from collections import Counter
 from pathlib import Path
@@ -264,18 +265,59 @@ def fleet_health(robots: dict[str, dict[str, Any]]) -> dict[str, Any]:
 
 def request(message: dict[str, Any], run: str | None = None) -> dict[str, Any]:
     """Send one request to the newest (or the given) swarm's launcher; bounded wait."""
-    run_dir = Path(run) if run else Path((home() / "current").read_text().strip())
-    endpoint = (run_dir / "control").read_text().strip()
+    endpoint = control_endpoint(run)
     socket = zmq.Context.instance().socket(zmq.REQ)
     socket.setsockopt(zmq.LINGER, 0)
-    socket.connect(endpoint)
     try:
+        socket.connect(endpoint)
         socket.send(json.dumps(message).encode())
         if not socket.poll(REQUEST_TIMEOUT_MS):
             raise UsageError(f"no answer from the swarm at {endpoint} (is it still running?)")
         reply: dict[str, Any] = json.loads(socket.recv())
+    except zmq.ZMQError as exc:
+        raise UsageError(f"cannot reach the swarm at {endpoint}: {exc}") from None
     finally:
         socket.close(linger=0)
     if not reply.get("ok"):
         raise UsageError(str(reply.get("error")))
     return reply
+
+
+NO_SWARM = "no running swarm found (start one with: swarm run)"
+
+
+def control_endpoint(run: str | None) -> str:
+    """The launcher's endpoint in ``RUN/control``, from ``--run RUN`` or the newest run;
+    a UsageError in one line for anything that is not a run directory naming one
+    (a file, a directory without it, an empty or garbled endpoint)."""
+    run_dir, named = (Path(run), f"--run {run}") if run else (newest_run(), None)
+    path = run_dir / "control"
+    try:
+        text = path.read_text(encoding="utf-8").strip()
+    except (FileNotFoundError, NotADirectoryError):
+        raise UsageError(f"{named}: not a run directory" if named else NO_SWARM) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UsageError(f"{path}: cannot read the control endpoint: {_why(exc)}") from None
+    if not re.fullmatch(r"tcp://[^\s/:]+:\d{1,5}", text):
+        raise UsageError(f"{path}: expected an endpoint like tcp://127.0.0.1:PORT, got {text!r}")
+    return text
+
+
+def newest_run() -> Path:
+    """The run directory ``home()/current`` names (written by each launcher)."""
+    current = home() / "current"
+    try:
+        text = current.read_text(encoding="utf-8").strip()
+    except FileNotFoundError:
+        raise UsageError(NO_SWARM) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UsageError(
+            f"{current}: cannot read the newest run's directory: {_why(exc)}"
+        ) from None
+    if not text:
+        raise UsageError(f"{current}: empty, expected the newest run's directory")
+    return Path(text)
+
+
+def _why(exc: Exception) -> str:
+    return exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)

@@ -326,6 +326,14 @@ REFUSALS = {
     "faults-live-duration-inf": (["faults", "--live", "--duration", "inf"], DURATION + "inf"),
     "run-duration-zero": (["run", "--duration", "0"], DURATION + "0.0"),
     "run-duration-inf": (["run", "--duration", "inf"], DURATION + "inf"),
+    "status-run-a-file": (
+        ["status", "--run", "/etc/passwd"],
+        "--run /etc/passwd: not a run directory",
+    ),
+    "net-run-missing": (
+        ["net", "heal", "--run", "/nonexistent/run"],
+        "--run /nonexistent/run: not a run directory",
+    ),
     "run-tasks-missing": (
         ["run", "--tasks", "/nonexistent/tasks.json"],
         "/nonexistent/tasks.json: cannot read: No such file or directory",

@@ -283,3 +283,38 @@ def test_swarm_status_prints_a_table_and_the_fleet_line_or_the_reply_as_json(tmp
         "leader r1, term 3 | 1 failed, 2 operational | tasks 2 open / 1 claimed / 4 done | "
         "orphaned: c"
     ) in " ".join(table.split())
+
+
+def bad_run(tmp_path: Path, kind: str) -> tuple[list[str], str]:
+    """A run directory (or newest-run pointer) that is wrong in one way: argv, message."""
+    run = tmp_path / "run"
+    run.mkdir()
+    if kind == "no-control":
+        return ["--run", str(run)], f"--run {run}: not a run directory"
+    if kind in ("empty", "garbage"):
+        (run / "control").write_text("" if kind == "empty" else "garbage\n")
+        shown = "''" if kind == "empty" else "'garbage'"
+        expected = f"{run / 'control'}: expected an endpoint like tcp://127.0.0.1:PORT, got {shown}"
+        return ["--run", str(run)], expected
+    if kind == "control-is-a-directory":
+        (run / "control").mkdir()
+        return [
+            "--run",
+            str(run),
+        ], f"{run / 'control'}: cannot read the control endpoint: Is a directory"
+    (tmp_path / "current").mkdir()  # kind == "current-is-a-directory"
+    current = tmp_path / "current"
+    return [], f"{current}: cannot read the newest run's directory: Is a directory"
+
+
+@pytest.mark.parametrize(
+    "kind", ["no-control", "empty", "garbage", "control-is-a-directory", "current-is-a-directory"]
+)
+@pytest.mark.parametrize("command", [["status"], ["estop"], ["kill", "r1"]])
+def test_a_bad_run_directory_exits_2_with_one_line(tmp_path, monkeypatch, capsys, kind, command):
+    """Before: NotADirectoryError, ``zmq.error.ZMQError: Invalid argument`` (an empty or
+    garbled ``control`` file) and IsADirectoryError (``$SWARM_HOME/current`` a directory)."""
+    monkeypatch.setenv("SWARM_HOME", str(tmp_path))
+    argv, message = bad_run(tmp_path, kind)
+    assert main([*command, *argv]) == 2
+    assert capsys.readouterr() == ("", f"swarm: {message}\n")
