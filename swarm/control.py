@@ -45,6 +45,7 @@ from typing import Any
 import zmq
 
 from consensus.errors import UsageError
+from netsim.faults import FaultSchedule
 from swarm.live_faults import LiveFaults
 from swarm.submit import TaskSource
 
@@ -163,10 +164,15 @@ class Control:
             return 0.0
 
     def _partition(self, groups: list[list[str]]) -> dict[str, Any]:
+        """Block every pair across the groups; the groups are checked by the scenario's
+        own rule for a partition fault (``netsim.faults``: known robots, each in one
+        group only), so a robot cannot be cut off from itself."""
         robots = set(self.launch.procs)
         for robot in (r for g in groups for r in g):
             if robot not in robots:
                 raise UsageError(f"partition: unknown robot {robot!r}")
+        partition = {"at": 0.0, "kind": "partition", "groups": groups}
+        FaultSchedule.from_config([partition], sorted(robots), where="net partition")
         self.net["blocked"] = sorted(
             [a, b] for g in groups for h in groups if g is not h for a in g for b in h
         )

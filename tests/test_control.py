@@ -318,3 +318,22 @@ def test_a_bad_run_directory_exits_2_with_one_line(tmp_path, monkeypatch, capsys
     argv, message = bad_run(tmp_path, kind)
     assert main([*command, *argv]) == 2
     assert capsys.readouterr() == ("", f"swarm: {message}\n")
+
+
+@pytest.mark.parametrize(
+    ("groups", "robot"),
+    [
+        ([["r0", "r1"], ["r1", "r2"]], "r1"),
+        ([["r0"], ["r0"]], "r0"),
+        ([["r2"], ["r0"], ["r2"]], "r2"),
+    ],
+)
+def test_a_partition_with_a_robot_in_two_groups_is_refused(groups, robot):
+    """``swarm net partition r0,r1 / r1,r2`` and ``r0 / r0`` printed "ok" (and blocked
+    a robot from itself); the scenario loader's rule for a partition refuses them."""
+    control = object.__new__(Control)  # only the request handler, no sockets
+    control.launch = type("Launch", (), {"procs": {"r0": None, "r1": None, "r2": None}})()
+    control.net = {"blocked": [], "loss": None, "estop": False, "version": 0}
+    with pytest.raises(UsageError, match=f"net partition.*robot '{robot}' is in two groups"):
+        control.handle({"cmd": "partition", "groups": groups})
+    assert control.net == {"blocked": [], "loss": None, "estop": False, "version": 0}
