@@ -107,27 +107,50 @@ FIGURES = (
 )
 
 
+AXES = ("robots", "tasks", "loss", "latency_ms")
+"""Numeric grid columns every row needs: the reference values are taken over them."""
+
+
 def read_rows(path: Path) -> list[Row]:
+    """The CSV's rows, numbers parsed; a UsageError naming the file and the line for
+    a file that is unreadable, not UTF-8, or has a row the figures cannot use."""
     try:
         with open(path, newline="", encoding="utf-8") as f:
-            rows = list(csv.DictReader(f))
+            reader = csv.DictReader(f)
+            if "algorithm" not in (reader.fieldnames or ()):
+                raise UsageError(f"{path}: expected a CSV written by swarm experiment")
+            rows = [_row(row, f"{path}: line {reader.line_num}") for row in reader]
     except OSError as exc:
         raise UsageError(f"{path}: cannot read: {exc.strerror}") from None
-    if not rows or "algorithm" not in rows[0]:
+    except UnicodeDecodeError as exc:
+        raise UsageError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    except csv.Error as exc:
+        raise UsageError(f"{path}: not a CSV file: {exc}") from None
+    if not rows:
         raise UsageError(f"{path}: expected a CSV written by swarm experiment, with rows")
-    for row in rows:
-        for key in NUMERIC:
-            row[key] = _number(row.get(key))
-        row["converged"] = row.get("converged") == "True"
-        row.setdefault("faults", "none")
     return rows
 
 
-def _number(text: str | None) -> float | None:
-    try:
-        return float(text) if text not in (None, "") else None
-    except ValueError:
+def _row(row: dict[str, Any], where: str) -> Row:
+    """One CSV record: every numeric cell a number or empty, the grid axes, the
+    algorithm and the topology present (the reference values and lines need them)."""
+    for key in NUMERIC:
+        row[key] = _number(row.get(key), f"{where}: {key}")
+    for key in ("algorithm", "topology", *AXES):
+        if row.get(key) in (None, ""):
+            raise UsageError(f"{where}: {key}: missing")
+    row["converged"] = row.get("converged") == "True"
+    row.setdefault("faults", "none")
+    return row
+
+
+def _number(text: str | None, where: str) -> float | None:
+    if text is None or text == "":
         return None
+    try:
+        return float(text)
+    except ValueError:
+        raise UsageError(f"{where}: expected a number, got {text!r}") from None
 
 
 def plot_results(path: Path, out: Path | None = None) -> list[Path]:

@@ -361,6 +361,35 @@ def test_plot_refuses_a_file_that_is_not_results(tmp_path):
         plot_results(junk, tmp_path)
 
 
+GOOD_CSV = Path(__file__).parent.parent / "docs" / "data" / "scaling.csv"
+
+
+@pytest.mark.parametrize(
+    "tail, error",
+    [
+        ("greedy,xx,yy\n", "line 74: robots: expected a number, got 'xx'"),
+        ("greedy,5,10,full,0.0,20.0,1,lots\n", "line 74: score: expected a number, got 'lots'"),
+        ("greedy,5,10\n", "line 74: topology: missing"),
+    ],
+)
+def test_plot_refuses_a_bad_row_naming_the_file_and_the_line(tmp_path, tail, error):
+    """A valid experiment CSV plus the row ``greedy,xx,yy`` crashed with
+    ``TypeError: '<' not supported between 'NoneType' and 'float'``."""
+    bad = tmp_path / "bad.csv"
+    bad.write_text(GOOD_CSV.read_text(encoding="utf-8") + tail, encoding="utf-8")
+    with pytest.raises(UsageError, match=re.escape(f"{bad}: {error}")):
+        plot_results(bad, tmp_path)
+    assert not list(tmp_path.glob("*.png")), "refused before any figure"
+
+
+def test_plot_refuses_a_file_that_is_not_utf8(tmp_path):
+    """Bytes 00 ff fe: a UnicodeDecodeError traceback before."""
+    bad = tmp_path / "bin.csv"
+    bad.write_bytes(b"\x00\xff\xfe")
+    with pytest.raises(UsageError, match=re.escape(f"{bad}: not UTF-8 text (byte 1)")):
+        plot_results(bad, tmp_path)
+
+
 def test_scaled_fleet_keeps_kinds_and_varies_with_the_seed():
     base = base_scenario(WAREHOUSE)
     one, two = scaled_fleet(base, 12, 40, 1), scaled_fleet(base, 12, 40, 2)
