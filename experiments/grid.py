@@ -25,7 +25,12 @@ Config (TOML; the keys are a contract, issue 6)::
 ``scenario`` is resolved against the working directory, then the config's
 directory, then the repository.  ``trials`` is every combination of grid
 values times every seed, in a fixed order.  A bad file is refused with
-``UsageError`` naming the file and the field.
+``UsageError`` naming the file and the field -- at load, before any trial runs:
+a value listed twice in a grid axis or in ``seeds`` (it would only write the
+same rows twice), a topology a generated fleet cannot have (``edges`` needs the
+scenario's own edge list), and a fault schedule used by the grid that does not
+resolve against the roster of every robot count of the grid (unknown kind or
+key, unknown robot, ``@robot:K`` beyond the roster).
 """
 
 from __future__ import annotations
@@ -39,7 +44,8 @@ from pathlib import Path
 from typing import Any
 
 from consensus.errors import UsageError
-from experiments.trial import ALGORITHMS, Trial, base_scenario
+from experiments.trial import ALGORITHMS, Trial, base_scenario, resolve_faults, scaled_fleet
+from netsim.topology import TOPOLOGIES
 from swarm import schema as s
 from swarm.scenario import Scenario
 
@@ -55,6 +61,8 @@ GRID_KEYS = (
     "algorithm",
 )
 EXPERIMENT_KEYS = {"name", "scenario", "seeds", "until_s", "range_m", "bundle_limit"}
+GRID_TOPOLOGIES = tuple(t for t in TOPOLOGIES if t != "edges")
+"""``edges`` is a scenario's own edge list, which a generated fleet does not have."""
 
 
 @dataclass(frozen=True)
@@ -94,6 +102,7 @@ def _parse(raw: Mapping[str, Any], path: Path) -> Experiment:
     seeds = head.get("seeds", [base.seed])
     if not (isinstance(seeds, list) and seeds and all(_is_int(x) and x >= 0 for x in seeds)):
         raise s.fail("experiment", "seeds", "a non-empty list of integers >= 0", seeds)
+    _distinct(seeds, "experiment.seeds")
     until = s.number(head, "until_s", "experiment", base.duration_s, positive=True)
     range_m = (
         s.number(head, "range_m", "experiment", None, positive=True) if "range_m" in head else None
@@ -102,9 +111,43 @@ def _parse(raw: Mapping[str, Any], path: Path) -> Experiment:
     schedules = _schedules(s.table(raw, "faults", ""), base)
     grid = _grid(s.table(raw, "grid", ""), base, schedules)
     name = s.string(head, "name", "experiment", path.stem)
-    return Experiment(
+    exp = Experiment(
         name, scenario, tuple(seeds), until, range_m, limit, grid, schedules, str(path)
     )
+    _check_schedules(exp, base)
+    return exp
+
+
+def _distinct(values: Any, where: str) -> None:
+    """Refuse a value listed twice: every combination would run (and be written) twice."""
+    for n, value in enumerate(values):
+        if value in values[:n]:
+            raise UsageError(f"{where}[{n}]: {s.shown(value)} is listed twice")
+
+
+def _check_schedules(exp: Experiment, base: Scenario) -> None:
+    """Resolve each schedule the grid uses as its trials will (``resolve_faults``),
+    against the roster of each robot count, so a bad kind, key or robot is refused
+    at load rather than by every trial.  ``@allocator`` stands for a robot here
+    (a ledger run's leader), so its fault is checked too."""
+    for robots in exp.grid["robots"]:
+        ids = [r.id for r in scaled_fleet(base, robots, 1, 0).robots]
+        for name in exp.grid["faults"]:
+            trial = Trial(
+                scenario=str(exp.scenario),
+                algorithm="cbba-ledger",
+                robots=robots,
+                tasks=1,
+                topology="full",
+                loss=0.0,
+                latency_ms=0.0,
+                faults=name,
+                schedule=exp.schedules[name],
+                seed=0,
+                until_s=exp.until_s,
+                bundle_limit=exp.bundle_limit,
+            )
+            resolve_faults(trial, ids, lambda at, earlier, leader=ids[0]: leader)
 
 
 def _is_int(value: Any) -> bool:
@@ -160,6 +203,7 @@ def _grid(
         if not isinstance(values, list) or not values:
             raise s.fail("grid", key, "a non-empty list", values)
         grid[key] = tuple(_value(key, v, n, schedules) for n, v in enumerate(values))
+        _distinct(grid[key], f"grid.{key}")
     return grid
 
 
@@ -178,8 +222,9 @@ def _value(key: str, value: Any, n: int, schedules: Mapping[str, Any]) -> Any:
     if key == "faults" and value not in schedules:
         names = ", ".join(sorted(schedules))
         raise UsageError(f"{where}: expected a schedule name ({names}), got {s.shown(value)}")
-    if key == "topology" and not isinstance(value, str):
-        raise UsageError(f"{where}: expected a topology name, got {s.shown(value)}")
+    if key == "topology" and value not in GRID_TOPOLOGIES:
+        allowed = ", ".join(GRID_TOPOLOGIES)
+        raise UsageError(f"{where}: expected one of {allowed}, got {s.shown(value)}")
     return value
 
 

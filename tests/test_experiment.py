@@ -327,12 +327,39 @@ def test_live_mode_refuses_what_the_runtime_cannot_run(tmp_path, change, field):
         ('algorithm = ["cbba", "magic"]', "grid.algorithm[1]"),
         ('faults = ["nope"]', "grid.faults[0]"),
         ("loss = [1.5]", "grid.loss[0]"),
+        # refused at load, not by every trial (before: a 'star' row and exit 0 with
+        # greedy, every cbba trial failed; a bad schedule failed per trial) ...
+        ('topology = ["star"]\nalgorithm = ["greedy"]', "grid.topology[0]"),
+        ('topology = ["full", "edges"]\nalgorithm = ["cbba"]', "grid.topology[1]"),
+        ('faults = ["boom"]\n[[faults.boom]]\nat = 1.0\nkind = "explode"', "faults.boom[0].kind"),
+        (
+            'faults = ["boom"]\n[[faults.boom]]\nat = 1.0\nkind = "crash"\nrobot = "nobody"',
+            "faults.boom[0].robot",
+        ),
+        (
+            'robots = [3]\nfaults = ["boom"]\n[[faults.boom]]\nat = 1.0\nkind = "pause"\n'
+            'robot = "@allocator"\nuntil = 0.5',
+            "faults.boom[0].until",
+        ),
+        # ... and a value listed twice (it wrote the same rows twice)
+        ("robots = [3, 5, 3]", "grid.robots[2]"),
+        ("loss = [0, 0.0]", "grid.loss[1]"),
+        ('algorithm = ["sga", "sga"]', "grid.algorithm[1]"),
     ],
 )
 def test_bad_config_names_the_field(tmp_path, grid, field):
     config = tmp_path / "bad.toml"
     config.write_text(f'[experiment]\nscenario = "{WAREHOUSE}"\n[grid]\n{grid}\n')
     with pytest.raises(UsageError, match=re.escape(f"bad.toml: {field}: ")):
+        load_experiment(config)
+
+
+def test_a_seed_listed_twice_is_refused(tmp_path):
+    config = tmp_path / "bad.toml"
+    config.write_text(f'[experiment]\nscenario = "{WAREHOUSE}"\nseeds = [1, 1]\n')
+    with pytest.raises(
+        UsageError, match=re.escape("bad.toml: experiment.seeds[1]: 1 is listed twice")
+    ):
         load_experiment(config)
 
 
