@@ -336,12 +336,17 @@ def register(subparsers: Any) -> None:
 def experiment_command(args: argparse.Namespace) -> int:
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers: expected a positive count, got {args.workers}")
+    from swarm.cli import output_dir
+
     exp = load_experiment(args.config)
+    out = output_dir(args.out)
+    if (out / f"{exp.name}.csv").is_dir():
+        raise UsageError(f"--out {args.out}: {out / exp.name}.csv: a directory, not a CSV")
     if args.mode == "live" and (args.workers or 1) > 1:
         print(f"--mode live: runs one trial at a time; --workers {args.workers} ignored")
     began = time.perf_counter()
     summary = run_experiment(
-        exp, Path(args.out), workers=args.workers, progress=not args.quiet, mode=args.mode
+        exp, out, workers=args.workers, progress=not args.quiet, mode=args.mode
     )
     print(
         f"{exp.name}: {summary['written']} rows written, {summary['skipped']} already in "
@@ -360,8 +365,10 @@ def experiment_command(args: argparse.Namespace) -> int:
 
 def plot_command(args: argparse.Namespace) -> int:
     from experiments.plots import plot_results
+    from swarm.cli import output_dir
 
-    written = plot_results(Path(args.results), Path(args.out) if args.out else None)
+    out = output_dir(args.out) if args.out else None  # refused before the CSV is read
+    written = plot_results(Path(args.results), out)
     for path in written:
         print(f"wrote {path}")
     return 0

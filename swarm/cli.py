@@ -13,10 +13,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import signal
 import sys
 from collections.abc import Sequence
 from importlib import resources
+from pathlib import Path
 from typing import Any
 
 from consensus.errors import UsageError
@@ -330,6 +332,22 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
         )
         return 1
     return 0 if summary["violations"] == 0 else 1
+
+
+def output_dir(value: str, flag: str = "--out") -> Path:
+    """The directory ``flag`` names, made now if missing: a path that cannot hold the
+    output (a file, below a file, not writable) is refused before any work is done,
+    not after it, when the results would be lost."""
+    path = Path(value)
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"{flag} {value}: not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"{flag} {value}: cannot make the directory: {exc.strerror}") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag} {value}: not writable")
+    return path
 
 
 def _seconds_of_run(duration: float) -> float:

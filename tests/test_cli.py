@@ -334,6 +334,19 @@ REFUSALS = {
         ["net", "heal", "--run", "/nonexistent/run"],
         "--run /nonexistent/run: not a run directory",
     ),
+    "experiment-out-a-file": (
+        [
+            "experiment",
+            str(REPO / "experiments" / "studies" / "scaling.toml"),
+            "--out",
+            "/etc/passwd",
+        ],
+        "--out /etc/passwd: not a directory",
+    ),
+    "plot-out-below-a-file": (
+        ["plot", str(REPO / "docs" / "data" / "scaling.csv"), "--out", "/etc/passwd/x"],
+        "--out /etc/passwd/x: cannot make the directory: Not a directory",
+    ),
     "run-tasks-missing": (
         ["run", "--tasks", "/nonexistent/tasks.json"],
         "/nonexistent/tasks.json: cannot read: No such file or directory",

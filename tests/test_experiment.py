@@ -354,6 +354,17 @@ def test_bad_config_names_the_field(tmp_path, grid, field):
         load_experiment(config)
 
 
+def test_an_out_whose_csv_is_a_directory_is_refused_before_anything_runs(tmp_path):
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY, encoding="utf-8")
+    (tmp_path / "tiny.csv").mkdir()
+    args = argparse.Namespace(
+        config=str(config), mode="sim", workers=None, out=str(tmp_path), quiet=True
+    )
+    with pytest.raises(UsageError, match=re.escape("tiny.csv: a directory, not a CSV")):
+        experiment_command(args)
+
+
 def test_a_seed_listed_twice_is_refused(tmp_path):
     config = tmp_path / "bad.toml"
     config.write_text(f'[experiment]\nscenario = "{WAREHOUSE}"\nseeds = [1, 1]\n')
