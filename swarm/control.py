@@ -121,6 +121,7 @@ class Control:
             return self._changed("net_loss", loss=p)
         if command == "estop":
             self.net["estop"] = True
+            self.source.closed = "the swarm is emergency-stopped (swarm estop): no robot will do it"
             return self._changed("estop")
         if command in ("kill", "pause", "resume"):
             return self._signal(command, str(request["robot"]))

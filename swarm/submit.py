@@ -13,6 +13,8 @@ its id is taken, when no robot has its skill and payload capacity, when its
 position is off the floor or inside an obstacle (the floor's ``Roadmap``), or
 when the swarm has no reserved slot left (``consensus.fleet.with_slots``:
 CBBA's tables have a fixed width, so a live swarm reserves ``slots`` at start).
+Once the swarm is emergency-stopped (``swarm estop``: no robot will ever do
+work again) every task is refused with that reason (``TaskSource.closed``).
 
 Times in a submission are relative to the moment it is accepted: ``window =
 [0, 60]`` means "start within the next minute".  The launcher turns them into
@@ -88,6 +90,8 @@ class TaskSource:
         self.roadmap = Roadmap(scenario.world)
         self.taken = {t.id for t in scenario.tasks}
         self.accepted: list[Task] = []
+        self.closed: str | None = None
+        """Why no task is accepted any more (an emergency stop); None: open."""
 
     def submit(self, entries: Any, now_s: float) -> dict[str, Any]:
         """Check every entry; write the accepted ones to the inbox; say why for the rest."""
@@ -96,6 +100,8 @@ class TaskSource:
         batch, refused = [], []
         for n, entry in enumerate(entries):
             try:
+                if self.closed:
+                    raise UsageError(f"tasks[{n}]: {self.closed}")
                 task = self._check(entry, f"tasks[{n}]", now_s)
             except UsageError as exc:
                 tid = entry.get("id") if isinstance(entry, dict) else None

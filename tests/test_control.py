@@ -337,3 +337,32 @@ def test_a_partition_with_a_robot_in_two_groups_is_refused(groups, robot):
     with pytest.raises(UsageError, match=f"net partition.*robot '{robot}' is in two groups"):
         control.handle({"cmd": "partition", "groups": groups})
     assert control.net == {"blocked": [], "loss": None, "estop": False, "version": 0}
+
+
+def test_a_submission_after_an_estop_is_refused_with_the_reason(tmp_path):
+    """``swarm estop`` then ``swarm submit``: accepted before (exit 0), though a
+    stopped swarm will never do the task.  Now each task is refused, the reason
+    given (``swarm submit`` exits 1 on any refusal), and nothing reaches the inbox."""
+    from importlib import resources
+
+    from swarm.scenario import loads
+    from swarm.submit import TaskSource
+
+    text = resources.files("swarm").joinpath("default.toml").read_text(encoding="utf-8")
+    control = object.__new__(Control)  # the request handler and its task source, no sockets
+    control.launch = type("Launch", (), {"epoch": time.time(), "procs": {}})()
+    control.run, control.scheduled = tmp_path, {}
+    control.net = {"blocked": [], "loss": None, "estop": False, "version": 0}
+    control.source = TaskSource(tmp_path, loads(text, "<embedded default>"), 32)
+    new = {"position": [30.4, 11.1], "skill": "transport", "window": [0, 60], "duration": 5}
+    (tmp_path / "trace").mkdir()
+    with open(tmp_path / "trace" / "launcher.jsonl", "a", encoding="utf-8") as control.log:
+        before = control.handle({"cmd": "submit", "tasks": [{**new, "id": "x1"}]})
+        control.handle({"cmd": "estop"})
+        after = control.handle({"cmd": "submit", "tasks": [{**new, "id": "x2"}]})
+    assert (before["accepted"], before["refused"]) == (["x1"], [])
+    reason = "tasks[0]: the swarm is emergency-stopped (swarm estop): no robot will do it"
+    assert after["accepted"] == [] and after["refused"] == [
+        {"index": 0, "id": "x2", "reason": reason}
+    ]
+    assert [t.id for t in control.source.accepted] == ["x1"]
