@@ -74,9 +74,9 @@ class Control:
         self.socket = zmq.Context.instance().socket(zmq.REP)
         self.socket.setsockopt(zmq.LINGER, 0)
         port = self.socket.bind_to_random_port("tcp://127.0.0.1")
-        (self.run / "control").write_text(f"tcp://127.0.0.1:{port}")
+        write_whole(self.run / "control", f"tcp://127.0.0.1:{port}")
         home().mkdir(parents=True, exist_ok=True)
-        (home() / "current").write_text(str(self.run))
+        write_whole(home() / "current", str(self.run))
         self.paused: dict[str, Any] = {}
         """Robot -> the process the launcher stopped with SIGSTOP and has not resumed
         (a restart's new process is not paused; a killed one is failed)."""
@@ -231,9 +231,7 @@ class Control:
             "extra_loss": self.scheduled.get("extra_loss", []),
             "clock_skew": self.scheduled.get("clock_rate", {}),
         }
-        tmp = self.run / ".net.json"
-        tmp.write_text(json.dumps(net))
-        tmp.replace(self.run / "net.json")
+        write_whole(self.run / "net.json", json.dumps(net))
 
     def _record(
         self, event: str, robot: str | None = None, at: float | None = None, **fields: Any
@@ -246,6 +244,14 @@ class Control:
     def close(self) -> None:
         self.socket.close(linger=0)
         self.log.close()
+
+
+def write_whole(path: Path, text: str) -> None:
+    """Write ``path`` through a temporary file renamed over it, so a reader (a control
+    command, an agent) sees the old text or the new, never an empty or half file."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
 
 
 def fleet_health(robots: dict[str, dict[str, Any]]) -> dict[str, Any]:

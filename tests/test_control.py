@@ -366,3 +366,32 @@ def test_a_submission_after_an_estop_is_refused_with_the_reason(tmp_path):
         {"index": 0, "id": "x2", "reason": reason}
     ]
     assert [t.id for t in control.source.accepted] == ["x1"]
+
+
+def test_the_launcher_writes_its_control_files_whole(tmp_path, monkeypatch):
+    """``RUN/control`` and ``$SWARM_HOME/current`` were written in place, so a control
+    command reading them at that moment could find them empty (refused, since
+    ``control_endpoint``, but wrongly); now each goes through a renamed temporary file."""
+    from importlib import resources
+    from types import SimpleNamespace
+
+    from swarm.scenario import loads
+
+    text = resources.files("swarm").joinpath("default.toml").read_text(encoding="utf-8")
+    scenario = loads(text, "<embedded default>")
+    monkeypatch.setenv("SWARM_HOME", str(tmp_path / "home"))
+    (tmp_path / "trace").mkdir()
+    written: list[str] = []
+    write_text = Path.write_text
+
+    def recording(self: Path, *args, **kwargs):
+        written.append(self.name)
+        return write_text(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "write_text", recording)
+    launch = SimpleNamespace(run=tmp_path, scenario=scenario, slots=32, epoch=time.time())
+    Control(launch).close()
+    assert written and not {"control", "current", "net.json"} & set(written), written
+    assert (tmp_path / "control").read_text().startswith("tcp://127.0.0.1:")
+    assert (tmp_path / "home" / "current").read_text() == str(tmp_path)
+    assert sorted(p.name for p in tmp_path.glob(".*")) == [], "no temporary file left"
