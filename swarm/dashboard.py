@@ -223,10 +223,10 @@ def _summary(run: Any, statuses: Mapping[str, Status], rate: SendRate) -> FleetS
 
 def status_view(reply: Mapping[str, Any]) -> Group:
     """``swarm status``: the dashboard's robot table and the fleet's health line
-    (``swarm.control.fleet_health``): leader and term, robots by health, the ledger's
-    task counts and the orphaned tasks."""
+    (``swarm.control.fleet_health``): leader and term ("-" with no live robot), robots
+    by health, the ledger's task counts and the orphaned tasks."""
     line = (
-        f"leader {reply['leader'] or 'none'}, term {reply['term']} | "
+        f"leader {reply['leader'] or 'none'}, term {_cell(reply['term'])} | "
         f"{health_text(reply['health']) or 'no robots'} | tasks {tasks_text(reply['tasks'])} | "
         f"orphaned: {', '.join(reply['orphaned']) or 'none'}"
     )

@@ -130,3 +130,19 @@ def test_read_events_refuses_a_complete_line_that_is_not_an_event(tmp_path: Path
     (tmp_path / "r0.jsonl").write_text('{"t": 1.0}\nnot json\n')
     with pytest.raises(UsageError, match=r"r0.jsonl:1: an event needs t and event"):
         read_events(tmp_path)
+
+
+def test_the_status_line_of_a_fleet_with_no_live_robot_says_no_term():
+    """After ``swarm estop`` the line read "leader none, term None"."""
+    from rich.console import Console
+
+    from swarm.control import fleet_health
+    from swarm.dashboard import status_view
+
+    robots = {"r0": {"health": "stopped", "applied": 3, "term": 2, "tasks": {"done": 1}}}
+    console = Console(width=200, record=True)
+    console.print(status_view({"ok": True, **fleet_health(robots), "run": "RUN"}))
+    assert (
+        "leader none, term - | 1 stopped | tasks 0 open / 0 claimed / 1 done"
+        in console.export_text()
+    )
