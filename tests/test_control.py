@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from pathlib import Path
 
@@ -11,7 +12,7 @@ import pytest
 
 from consensus.errors import UsageError
 from swarm.cli import main
-from swarm.control import TRANSITION_EVENTS, Control, fleet_health
+from swarm.control import STALE_STATUS_S, TRANSITION_EVENTS, Control, fleet_health
 
 
 def status(health: str, applied: int, leader: str | None, term: int, **more) -> dict:
@@ -53,6 +54,89 @@ def test_fleet_health_with_every_robot_down():
     assert (view["leader"], view["term"], view["tasks"], view["orphaned"]) == (None, None, {}, [])
 
 
+def test_after_an_estop_the_ledger_and_the_orphans_come_from_the_last_known_state():
+    """Every robot stopped: no live replica is left, so the counts are the newest
+    stopped replica's and every claim it shows is stranded (before: 0 / 0 / 0 and
+    "orphaned: none" while the table still listed each robot's path)."""
+    ledger = {"tasks": {"open": 3, "claimed": 2, "done": 4}, "claims": [["a", "r0"], ["b", "r1"]]}
+    robots = {
+        "r0": status("stopped", 88, None, 3, **ledger),
+        "r1": status("stopped", 80, None, 3, tasks={"open": 9}, claims=[["a", "r0"]]),
+    }
+    view = fleet_health(robots)
+    assert view["tasks"] == {"open": 3, "claimed": 2, "done": 4}, "the longest log"
+    assert view["orphaned"] == ["a", "b"]
+    assert view["health"] == {"stopped": 2} and view["leader"] is None
+
+
+class Proc:
+    def __init__(self, code: int | None = None) -> None:
+        self.code = code
+
+    def poll(self) -> int | None:
+        return self.code
+
+
+def health_of(tmp_path: Path, ages: dict[str, float], procs: dict, statuses: dict) -> Control:
+    """A Control over a fake run: status files ``ages`` seconds old, ``procs``."""
+    (tmp_path / "status").mkdir()
+    for robot, age in ages.items():
+        path = tmp_path / "status" / f"{robot}.json"
+        path.write_text("{}")
+        os.utime(path, (time.time() - age, time.time() - age))
+
+    class Launch:
+        epoch = time.time()
+
+        def __init__(self) -> None:
+            self.procs, self.signals = procs, []
+
+        def statuses(self) -> dict:
+            return statuses
+
+        def transition(self, kind: str, robot: str) -> None:
+            self.signals.append((kind, robot))
+
+    control = object.__new__(Control)  # health and transitions only, no sockets
+    control.launch, control.run, control.paused = Launch(), tmp_path, {}
+    control.log = open(tmp_path / "launcher.jsonl", "a", encoding="utf-8")  # noqa: SIM115
+    return control
+
+
+def test_a_paused_or_silent_robot_is_not_operational_and_its_claims_are_orphaned(tmp_path):
+    """``swarm pause amr-1`` then ``swarm status``: a SIGSTOPped agent cannot write its
+    status, whose file still said operational (applied count frozen, claims not
+    orphaned).  The launcher knows it paused it; a file older than
+    ``STALE_STATUS_S`` is not trusted either.  A resume makes it operational again."""
+    ledger = {"tasks": {"open": 1, "claimed": 2, "done": 0}, "claims": [["a", "r1"], ["b", "r2"]]}
+    statuses = {
+        "r0": status("operational", 88, "r0", 2, **ledger),
+        "r1": status("operational", 64, "r0", 2, **ledger),
+        "r2": status("charging", 70, "r0", 2, **ledger),
+        "r3": status("stopped", 70, None, 2),
+    }
+    procs = {r: Proc() for r in statuses}
+    old = STALE_STATUS_S + 2
+    control = health_of(tmp_path, {"r0": 0.5, "r1": 0.5, "r2": old, "r3": old}, procs, statuses)
+    with control.log:
+        control._transition("pause", "r1")
+        health = {r: s["health"] for r, s in control.health().items()}
+        assert health == {
+            "r0": "operational",
+            "r1": "paused",
+            "r2": "unresponsive",
+            "r3": "stopped",
+        }
+        assert fleet_health(control.health())["orphaned"] == ["a", "b"]
+        control._transition("resume", "r1")
+        assert control.health()["r1"]["health"] == "operational"
+        control._transition("pause", "r1")
+        procs["r1"] = Proc()  # crashed and restarted: a new process, not paused
+        assert control.health()["r1"]["health"] == "operational"
+        procs["r1"].code = -9
+        assert control.health()["r1"]["health"] == "failed"
+
+
 def test_a_resume_is_stamped_before_its_signal_and_a_pause_after(tmp_path):
     """The trace checker reads the launcher's records against the robot's own
     events: a robot can log nothing after its pause's record nor before its
@@ -63,6 +147,7 @@ def test_a_resume_is_stamped_before_its_signal_and_a_pause_after(tmp_path):
     class Launch:
         epoch = time.time()
         signalled: dict[str, float] = {}
+        procs = {"r0": object()}
 
         def transition(self, kind: str, robot: str) -> None:
             time.sleep(0.02)
@@ -70,7 +155,7 @@ def test_a_resume_is_stamped_before_its_signal_and_a_pause_after(tmp_path):
             time.sleep(0.02)
 
     control = object.__new__(Control)  # only the recording half, no sockets
-    control.launch = launch = Launch()
+    control.launch, control.paused = (launch := Launch()), {}
     with open(tmp_path / "launcher.jsonl", "a", encoding="utf-8") as control.log:
         for kind in ("pause", "resume", "crash", "restart"):
             control._transition(kind, "r0")
@@ -198,3 +283,115 @@ def test_swarm_status_prints_a_table_and_the_fleet_line_or_the_reply_as_json(tmp
         "leader r1, term 3 | 1 failed, 2 operational | tasks 2 open / 1 claimed / 4 done | "
         "orphaned: c"
     ) in " ".join(table.split())
+
+
+def bad_run(tmp_path: Path, kind: str) -> tuple[list[str], str]:
+    """A run directory (or newest-run pointer) that is wrong in one way: argv, message."""
+    run = tmp_path / "run"
+    run.mkdir()
+    if kind == "no-control":
+        return ["--run", str(run)], f"--run {run}: not a run directory"
+    if kind in ("empty", "garbage"):
+        (run / "control").write_text("" if kind == "empty" else "garbage\n")
+        shown = "''" if kind == "empty" else "'garbage'"
+        expected = f"{run / 'control'}: expected an endpoint like tcp://127.0.0.1:PORT, got {shown}"
+        return ["--run", str(run)], expected
+    if kind == "control-is-a-directory":
+        (run / "control").mkdir()
+        return [
+            "--run",
+            str(run),
+        ], f"{run / 'control'}: cannot read the control endpoint: Is a directory"
+    (tmp_path / "current").mkdir()  # kind == "current-is-a-directory"
+    current = tmp_path / "current"
+    return [], f"{current}: cannot read the newest run's directory: Is a directory"
+
+
+@pytest.mark.parametrize(
+    "kind", ["no-control", "empty", "garbage", "control-is-a-directory", "current-is-a-directory"]
+)
+@pytest.mark.parametrize("command", [["status"], ["estop"], ["kill", "r1"]])
+def test_a_bad_run_directory_exits_2_with_one_line(tmp_path, monkeypatch, capsys, kind, command):
+    """Before: NotADirectoryError, ``zmq.error.ZMQError: Invalid argument`` (an empty or
+    garbled ``control`` file) and IsADirectoryError (``$SWARM_HOME/current`` a directory)."""
+    monkeypatch.setenv("SWARM_HOME", str(tmp_path))
+    argv, message = bad_run(tmp_path, kind)
+    assert main([*command, *argv]) == 2
+    assert capsys.readouterr() == ("", f"swarm: {message}\n")
+
+
+@pytest.mark.parametrize(
+    ("groups", "robot"),
+    [
+        ([["r0", "r1"], ["r1", "r2"]], "r1"),
+        ([["r0"], ["r0"]], "r0"),
+        ([["r2"], ["r0"], ["r2"]], "r2"),
+    ],
+)
+def test_a_partition_with_a_robot_in_two_groups_is_refused(groups, robot):
+    """``swarm net partition r0,r1 / r1,r2`` and ``r0 / r0`` printed "ok" (and blocked
+    a robot from itself); the scenario loader's rule for a partition refuses them."""
+    control = object.__new__(Control)  # only the request handler, no sockets
+    control.launch = type("Launch", (), {"procs": {"r0": None, "r1": None, "r2": None}})()
+    control.net = {"blocked": [], "loss": None, "estop": False, "version": 0}
+    with pytest.raises(UsageError, match=f"net partition.*robot '{robot}' is in two groups"):
+        control.handle({"cmd": "partition", "groups": groups})
+    assert control.net == {"blocked": [], "loss": None, "estop": False, "version": 0}
+
+
+def test_a_submission_after_an_estop_is_refused_with_the_reason(tmp_path):
+    """``swarm estop`` then ``swarm submit``: accepted before (exit 0), though a
+    stopped swarm will never do the task.  Now each task is refused, the reason
+    given (``swarm submit`` exits 1 on any refusal), and nothing reaches the inbox."""
+    from importlib import resources
+
+    from swarm.scenario import loads
+    from swarm.submit import TaskSource
+
+    text = resources.files("swarm").joinpath("default.toml").read_text(encoding="utf-8")
+    control = object.__new__(Control)  # the request handler and its task source, no sockets
+    control.launch = type("Launch", (), {"epoch": time.time(), "procs": {}})()
+    control.run, control.scheduled = tmp_path, {}
+    control.net = {"blocked": [], "loss": None, "estop": False, "version": 0}
+    control.source = TaskSource(tmp_path, loads(text, "<embedded default>"), 32)
+    new = {"position": [30.4, 11.1], "skill": "transport", "window": [0, 60], "duration": 5}
+    (tmp_path / "trace").mkdir()
+    with open(tmp_path / "trace" / "launcher.jsonl", "a", encoding="utf-8") as control.log:
+        before = control.handle({"cmd": "submit", "tasks": [{**new, "id": "x1"}]})
+        control.handle({"cmd": "estop"})
+        after = control.handle({"cmd": "submit", "tasks": [{**new, "id": "x2"}]})
+    assert (before["accepted"], before["refused"]) == (["x1"], [])
+    reason = "tasks[0]: the swarm is emergency-stopped (swarm estop): no robot will do it"
+    assert after["accepted"] == [] and after["refused"] == [
+        {"index": 0, "id": "x2", "reason": reason}
+    ]
+    assert [t.id for t in control.source.accepted] == ["x1"]
+
+
+def test_the_launcher_writes_its_control_files_whole(tmp_path, monkeypatch):
+    """``RUN/control`` and ``$SWARM_HOME/current`` were written in place, so a control
+    command reading them at that moment could find them empty (refused, since
+    ``control_endpoint``, but wrongly); now each goes through a renamed temporary file."""
+    from importlib import resources
+    from types import SimpleNamespace
+
+    from swarm.scenario import loads
+
+    text = resources.files("swarm").joinpath("default.toml").read_text(encoding="utf-8")
+    scenario = loads(text, "<embedded default>")
+    monkeypatch.setenv("SWARM_HOME", str(tmp_path / "home"))
+    (tmp_path / "trace").mkdir()
+    written: list[str] = []
+    write_text = Path.write_text
+
+    def recording(self: Path, *args, **kwargs):
+        written.append(self.name)
+        return write_text(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "write_text", recording)
+    launch = SimpleNamespace(run=tmp_path, scenario=scenario, slots=32, epoch=time.time())
+    Control(launch).close()
+    assert written and not {"control", "current", "net.json"} & set(written), written
+    assert (tmp_path / "control").read_text().startswith("tcp://127.0.0.1:")
+    assert (tmp_path / "home" / "current").read_text() == str(tmp_path)
+    assert sorted(p.name for p in tmp_path.glob(".*")) == [], "no temporary file left"

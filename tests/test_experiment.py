@@ -327,12 +327,50 @@ def test_live_mode_refuses_what_the_runtime_cannot_run(tmp_path, change, field):
         ('algorithm = ["cbba", "magic"]', "grid.algorithm[1]"),
         ('faults = ["nope"]', "grid.faults[0]"),
         ("loss = [1.5]", "grid.loss[0]"),
+        # refused at load, not by every trial (before: a 'star' row and exit 0 with
+        # greedy, every cbba trial failed; a bad schedule failed per trial) ...
+        ('topology = ["star"]\nalgorithm = ["greedy"]', "grid.topology[0]"),
+        ('topology = ["full", "edges"]\nalgorithm = ["cbba"]', "grid.topology[1]"),
+        ('faults = ["boom"]\n[[faults.boom]]\nat = 1.0\nkind = "explode"', "faults.boom[0].kind"),
+        (
+            'faults = ["boom"]\n[[faults.boom]]\nat = 1.0\nkind = "crash"\nrobot = "nobody"',
+            "faults.boom[0].robot",
+        ),
+        (
+            'robots = [3]\nfaults = ["boom"]\n[[faults.boom]]\nat = 1.0\nkind = "pause"\n'
+            'robot = "@allocator"\nuntil = 0.5',
+            "faults.boom[0].until",
+        ),
+        # ... and a value listed twice (it wrote the same rows twice)
+        ("robots = [3, 5, 3]", "grid.robots[2]"),
+        ("loss = [0, 0.0]", "grid.loss[1]"),
+        ('algorithm = ["sga", "sga"]', "grid.algorithm[1]"),
     ],
 )
 def test_bad_config_names_the_field(tmp_path, grid, field):
     config = tmp_path / "bad.toml"
     config.write_text(f'[experiment]\nscenario = "{WAREHOUSE}"\n[grid]\n{grid}\n')
     with pytest.raises(UsageError, match=re.escape(f"bad.toml: {field}: ")):
+        load_experiment(config)
+
+
+def test_an_out_whose_csv_is_a_directory_is_refused_before_anything_runs(tmp_path):
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY, encoding="utf-8")
+    (tmp_path / "tiny.csv").mkdir()
+    args = argparse.Namespace(
+        config=str(config), mode="sim", workers=None, out=str(tmp_path), quiet=True
+    )
+    with pytest.raises(UsageError, match=re.escape("tiny.csv: a directory, not a CSV")):
+        experiment_command(args)
+
+
+def test_a_seed_listed_twice_is_refused(tmp_path):
+    config = tmp_path / "bad.toml"
+    config.write_text(f'[experiment]\nscenario = "{WAREHOUSE}"\nseeds = [1, 1]\n')
+    with pytest.raises(
+        UsageError, match=re.escape("bad.toml: experiment.seeds[1]: 1 is listed twice")
+    ):
         load_experiment(config)
 
 
@@ -359,6 +397,35 @@ def test_plot_refuses_a_file_that_is_not_results(tmp_path):
     junk.write_text("a,b\n1,2\n")
     with pytest.raises(UsageError, match="swarm experiment"):
         plot_results(junk, tmp_path)
+
+
+GOOD_CSV = Path(__file__).parent.parent / "docs" / "data" / "scaling.csv"
+
+
+@pytest.mark.parametrize(
+    "tail, error",
+    [
+        ("greedy,xx,yy\n", "line 74: robots: expected a number, got 'xx'"),
+        ("greedy,5,10,full,0.0,20.0,1,lots\n", "line 74: score: expected a number, got 'lots'"),
+        ("greedy,5,10\n", "line 74: topology: missing"),
+    ],
+)
+def test_plot_refuses_a_bad_row_naming_the_file_and_the_line(tmp_path, tail, error):
+    """A valid experiment CSV plus the row ``greedy,xx,yy`` crashed with
+    ``TypeError: '<' not supported between 'NoneType' and 'float'``."""
+    bad = tmp_path / "bad.csv"
+    bad.write_text(GOOD_CSV.read_text(encoding="utf-8") + tail, encoding="utf-8")
+    with pytest.raises(UsageError, match=re.escape(f"{bad}: {error}")):
+        plot_results(bad, tmp_path)
+    assert not list(tmp_path.glob("*.png")), "refused before any figure"
+
+
+def test_plot_refuses_a_file_that_is_not_utf8(tmp_path):
+    """Bytes 00 ff fe: a UnicodeDecodeError traceback before."""
+    bad = tmp_path / "bin.csv"
+    bad.write_bytes(b"\x00\xff\xfe")
+    with pytest.raises(UsageError, match=re.escape(f"{bad}: not UTF-8 text (byte 1)")):
+        plot_results(bad, tmp_path)
 
 
 def test_scaled_fleet_keeps_kinds_and_varies_with_the_seed():
