@@ -218,12 +218,14 @@ class Agent:
         (self.run / "endpoints" / f".{self.id}").replace(mine)  # peers never read half
         peers = [r.id for r in self.fleet.robots if r.id != self.id]
         deadline = self.peer_deadline()
-        while time.monotonic() < deadline:
+        while not self.stop and time.monotonic() < deadline:
             if set(peers) <= set(os.listdir(self.run / "endpoints")):
                 for peer in sorted(peers):
                     self.transport.add_peer(peer, (self.run / "endpoints" / peer).read_text())
                 return
             time.sleep(0.1)
+        if self.stop:
+            return  # stopped while waiting: the loop returns at once too
         raise SystemExit(f"agent {self.id}: peers did not publish endpoints by the deadline")
 
     def peer_deadline(self) -> float:

@@ -10,7 +10,10 @@ one machine never collide) and find each other through ``endpoints/``.
 
 The launcher owns every process it starts and leaves none behind: on
 success, on error and on Ctrl-C it sends SIGTERM to each child by PID, waits
-``GRACE_S``, then SIGKILLs whatever is left, and reaps them all.  While the
+``GRACE_S``, then SIGKILLs whatever is left, and reaps them all.  If the
+launcher itself is killed (SIGKILL: no chance to stop anyone), each child
+notices it has lost its parent and stops itself as on SIGTERM
+(``swarm.lifecycle``).  While the
 run lasts it shows a live dashboard (rich) from the agents' status files.
 At the end it merges the traces, runs the checker (``swarm.trace``) and
 returns the summary: ``tasks_completed``, ``tasks_total``,
@@ -45,6 +48,7 @@ import numpy as np
 from consensus.fleet import Task
 from swarm import trace as traces
 from swarm.control import Control
+from swarm.lifecycle import launched_env
 from swarm.scenario import Scenario
 from swarm.submit import DEFAULT_SLOTS
 
@@ -110,6 +114,7 @@ class Launch:
                 stdout=log,
                 stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL,
+                env=launched_env(),  # it ends when we do, even by SIGKILL (swarm.lifecycle)
             )
 
     def wait(self, show: bool) -> None:

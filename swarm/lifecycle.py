@@ -5,24 +5,75 @@ node's loop checks it and returns), ``body`` runs, and ``node.close()`` runs
 whatever happened.  After a clean close a late SIGTERM is ignored: Python
 restores default handlers while the interpreter shuts down, which would turn
 a clean exit into -15 on a loaded machine.
+
+A process the launcher started also ends when its launcher does, whatever
+killed it (SIGKILL included): the launcher names itself in the child's
+environment (``launched_env``: ``SWARM_LAUNCHER_PID``), and a watcher thread
+in the child sends the main thread SIGTERM once ``os.getppid()`` is no longer
+that PID (the child was re-parented), checked every ``ORPHAN_POLL_S`` -- the
+same clean stop as a SIGTERM from the launcher: trace flushed, applied log
+written.  SIGHUP is a stop signal too for such a child: when the launcher
+dies, the kernel sends SIGHUP and SIGCONT to its orphaned process group if a
+member is stopped (a paused robot), and SIGHUP's default would kill every
+child without closing.  A process without that variable (``swarm agent`` by
+hand, ``swarm.standalone``) has no launcher and is not watched.
+
+Why a ``getppid`` watch rather than ``prctl(PR_SET_PDEATHSIG)``: the death
+signal fires when the parent *thread* that forked the child exits, so a
+``Launch`` driven from a worker thread (or a restart spawned from one) would
+kill live children while the launcher runs on; it is also Linux only and
+needs this very ``getppid`` check against the race of a launcher dying
+before the child sets it.  The watch works for every child, in every phase
+(waiting for its start, for its peers, or looping), for half a second of
+latency and one sleeping thread.
 """
 
 from __future__ import annotations
 
+import os
 import signal
+import threading
+import time
 from collections.abc import Callable
 from typing import Any
+
+LAUNCHER_ENV = "SWARM_LAUNCHER_PID"
+ORPHAN_POLL_S = 0.5
+
+
+def launched_env() -> dict[str, str]:
+    """The environment for a child of this process: ours, naming us as its launcher."""
+    return {**os.environ, LAUNCHER_ENV: str(os.getpid())}
 
 
 def run_until_stopped(node: Any, body: Callable[[], None]) -> int:
     def stop(signum: int, frame: Any) -> None:
         node.stop = True
 
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
+    launcher = os.environ.get(LAUNCHER_ENV)
+    for sig in (signal.SIGTERM, signal.SIGINT, *([signal.SIGHUP] if launcher else [])):
+        signal.signal(sig, stop)
+    if launcher:
+        watch_launcher(int(launcher))
     try:
         body()
     finally:
         node.close()
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
     return 0
+
+
+def watch_launcher(launcher: int) -> threading.Thread:
+    """Send the main thread SIGTERM once this process's parent is no longer
+    ``launcher`` (it died and we were re-parented); a daemon thread."""
+    main = threading.main_thread().ident
+    assert main is not None
+
+    def watch() -> None:
+        while os.getppid() == launcher:
+            time.sleep(ORPHAN_POLL_S)
+        signal.pthread_kill(main, signal.SIGTERM)  # interrupts the main thread's wait
+
+    thread = threading.Thread(target=watch, name="launcher-watch", daemon=True)
+    thread.start()
+    return thread

@@ -331,3 +331,57 @@ def test_a_world_process_that_dies_ends_the_run_and_says_why(tmp_path, show):
     assert "exited 1 during the run" in summary["world_failed"]
     assert "No module named swarm.no_such_world" in summary["world_failed"]
     assert run.floor is not None and run.floor.returncode == 1
+
+
+def children_of(pid: int) -> list[int]:
+    """The PIDs of ``pid``'s children, by /proc (Linux)."""
+    try:
+        return [int(p) for p in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except FileNotFoundError:
+        return []
+
+
+def gone(pid: int) -> bool:
+    """Has ``pid`` exited?  A zombie has: re-parented to an init that does not reap."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return True
+    return stat.rsplit(")", 1)[1].split()[0] == "Z"
+
+
+def test_the_children_of_a_sigkilled_launcher_stop_themselves(tmp_path, monkeypatch):
+    """SIGKILL leaves the launcher no chance to stop anyone: each child notices it lost
+    its parent and stops as on SIGTERM (``swarm.lifecycle``), its trace closed with the
+    applied log -- within seconds, not at the scenario's end."""
+    import subprocess
+    import sys
+
+    monkeypatch.setenv("SWARM_HOME", str(tmp_path / "home"))
+    command = [sys.executable, "-m", "swarm.cli", "run", "--json", "--duration", "60"]
+    launcher = subprocess.Popen(
+        [*command, "--trace", str(tmp_path / "run.jsonl")],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    children: list[int] = []
+    try:
+        assert until(lambda: len(children_of(launcher.pid)) == 6, 30), "five agents and a world"
+        children = children_of(launcher.pid)
+        cmdline = Path(f"/proc/{children[-1]}/cmdline").read_bytes().split(b"\0")
+        run_dir = Path(cmdline[cmdline.index(b"--run") + 1].decode())
+        statuses = run_dir / "status"
+        assert until(lambda: len(list(statuses.glob("[!.]*.json"))) == 5, 30), "loops running"
+        launcher.kill()
+        launcher.wait()
+        assert until(lambda: all(gone(pid) for pid in children), 5), "children outlived it"
+    finally:
+        launcher.kill()
+        launcher.wait()
+        for pid in children:
+            if not gone(pid):
+                os.kill(pid, signal.SIGKILL)
+    for robot in ("amr-1", "amr-2", "amr-3", "drone-1", "arm-1"):
+        events = traces.read(run_dir / "trace" / f"{robot}.jsonl")
+        assert events[-1]["event"] == "applied_log", robot
+    assert (run_dir / "trace" / "world.jsonl").exists(), "the world process closed too"
