@@ -18,8 +18,8 @@ measured from the shared epoch, those due together announced as one batch
 (``swarm.arrivals``).  Trace events go to ``DIR/trace/r3.jsonl``
 with ``t`` = seconds since the epoch (one machine: one time base); every
 second the agent writes ``DIR/status/r3.json`` for the dashboard.  SIGTERM
-ends the loop cleanly; the final trace line is the applied log, for
-``swarm check``.
+ends the loop cleanly -- also while the agent waits for its peers or for the
+epoch; the final trace line is the applied log, for ``swarm check``.
 
 With a floor (``config.json`` ``world``), the agent's ``swarm.drive.Driver``
 reads the robot's pose and battery from the floor process, plans its route
@@ -237,8 +237,10 @@ class Agent:
 
     # -- the loop -----------------------------------------------------------------
     def loop(self) -> None:
-        while (wait := self.epoch - time.time()) > 0:
+        while not self.stop and (wait := self.epoch - time.time()) > 0:
             time.sleep(min(wait, 0.25))  # 100 agents waking every 10 ms slow each other's start
+        if self.stop:
+            return  # SIGTERM before the start: nothing ran, close() records the empty log
         self.perform(self.node.on_start(self.clock.now()))
         next_tick, next_status = time.monotonic(), 0.0
         end = self.epoch + float(self.config["duration_s"])

@@ -269,11 +269,16 @@ def _submit(args: argparse.Namespace) -> int:
 
 
 def _agent(args: argparse.Namespace) -> int:
+    import time
+
     from swarm import agent
-    from swarm.standalone import prepare
+    from swarm.standalone import prepare, start_notice
 
     run = prepare(args.config, args.id)
     print(f"swarm agent {args.id}: run directory {run}", file=sys.stderr)
+    notice = start_notice(run, args.id, time.time())
+    if notice:
+        print(notice, file=sys.stderr)
     return agent.main(["--id", args.id, "--run", str(run)])
 
 

@@ -15,14 +15,18 @@ that every host shares::
     r0 = "tcp://10.0.0.1:7100"
     r1 = "tcp://10.0.0.2:7100"
 
-``prepare`` checks it (one-line errors naming the file and key, exit 2) and
+``prepare`` checks it (one-line errors naming the file and key, exit 2: a
+``start_at`` more than ``MAX_AHEAD_S`` ahead, or whose run has already ended, is
+refused too) and
 lays out ``RUN_DIR/ID/`` as the launcher would for that one robot:
 ``config.json`` with ``bind`` set to the robot's own endpoint, and
 ``endpoints/`` already holding every peer's.  Then the ordinary agent
 (``swarm.agent``) runs in this process: it binds its endpoint (any host), and
 connects to the peers (ZeroMQ reconnects by itself until they are up; sends
 before that fail and are counted under ``ROUTER_MANDATORY``).  Without
-``start_at`` the robot starts ``START_IN_S`` after it is launched.  There is
+``start_at`` the robot starts ``START_IN_S`` after it is launched; a start more
+than ``NOTICE_S`` away is announced in one line, and SIGTERM or Ctrl-C ends the
+wait.  There is
 no floor process across hosts (``world`` is off: work takes the task's
 duration), and live control (``swarm net``, ``swarm submit``) needs the
 launcher, so a hand-started fleet runs its scenario's task stream.
@@ -40,6 +44,11 @@ from swarm import schema as s
 from swarm.scenario import load
 
 START_IN_S = 3.0
+MAX_AHEAD_S = 7 * 86400.0
+"""The furthest ``start_at`` may lie ahead: a week, room for any planned start, while
+a slip of units (milliseconds: 1000 times too far, decades) is refused at load."""
+NOTICE_S = 5.0
+"""A start further away than this is announced: the agent is silent while it waits."""
 KEYS = {"scenario", "seed", "duration_s", "start_at", "run_dir", "endpoints"}
 
 
@@ -59,6 +68,8 @@ def _prepare(raw: dict[str, Any], path: Path, robot_id: str) -> Path:
     endpoints = _endpoints(s.table(raw, "endpoints", ""), [r.id for r in scenario.robots])
     if robot_id not in endpoints:
         raise UsageError(f"--id: {robot_id!r} is not a robot of {scenario_path}")
+    duration = s.number(raw, "duration_s", "", scenario.duration_s, positive=True)
+    start = _start_at(raw, duration, time.time())  # before anything is made
     run = path.parent / s.string(raw, "run_dir", "", "swarm-agents") / robot_id
     for sub in ("endpoints", "trace", "wal", "status", "inbox"):
         (run / sub).mkdir(parents=True, exist_ok=True)
@@ -68,14 +79,48 @@ def _prepare(raw: dict[str, Any], path: Path, robot_id: str) -> Path:
     config = {
         "scenario": scenario_path.read_text(encoding="utf-8"),
         "seed": s.integer(raw, "seed", "", scenario.seed, minimum=0),
-        "epoch": s.number(raw, "start_at", "", time.time() + START_IN_S, positive=True),
-        "duration_s": s.number(raw, "duration_s", "", scenario.duration_s, positive=True),
+        "epoch": start,
+        "duration_s": duration,
         "world": False,
         "stream": True,
         "bind": endpoints[robot_id],
     }
     (run / "config.json").write_text(json.dumps(config))
     return run
+
+
+def _start_at(raw: Any, duration_s: float, now: float) -> float:
+    """``start_at`` (default: ``START_IN_S`` from now), refused when it is more than
+    ``MAX_AHEAD_S`` away -- milliseconds typed for seconds, say: the agent would wait
+    for millennia -- or when its run would already have ended (the agent would exit
+    at once without running, and its trace would collect empty runs)."""
+    start = s.number(raw, "start_at", "", now + START_IN_S, positive=True)
+    if start > now + MAX_AHEAD_S:
+        raise UsageError(
+            f"start_at: {start:.0f} is {(start - now) / 86400:.0f} days from now "
+            f"(at most {MAX_AHEAD_S / 86400:.0f}); expected Unix seconds, not milliseconds"
+        )
+    if start + duration_s <= now:
+        raise UsageError(
+            f"start_at: a run from {_utc(start)} for duration_s {duration_s:g} "
+            f"ended {now - start - duration_s:.0f} s ago; expected a start whose run has not ended"
+        )
+    return start
+
+
+def start_notice(run: Path, robot_id: str, now: float) -> str | None:
+    """One line saying when the agent starts, if that is more than ``NOTICE_S`` away."""
+    start = float(json.loads((run / "config.json").read_text())["epoch"])
+    if start - now <= NOTICE_S:
+        return None
+    return (
+        f"swarm agent {robot_id}: starts at {_utc(start)} (in {start - now:.0f} s); "
+        "Ctrl-C or SIGTERM ends the wait"
+    )
+
+
+def _utc(unix_s: float) -> str:
+    return time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(unix_s))
 
 
 def _endpoints(table: Any, robots: list[str]) -> dict[str, str]:

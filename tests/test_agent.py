@@ -126,3 +126,17 @@ def test_status_counts_an_open_task_only_once_it_has_arrived():
     assert agent.task_counts() == {"open": 3}, "t0, t1 and the slotless submission"
     agent.epoch = time.time() - 200.0
     assert agent.task_counts() == {"open": 4}
+
+
+def test_a_stop_ends_the_wait_for_a_far_start(monkeypatch):
+    """SIGTERM (``lifecycle.run_until_stopped`` sets ``stop``) before the epoch: the
+    loop returns at once instead of sleeping until the start, and nothing runs."""
+
+    def sleep(seconds: float) -> None:
+        raise AssertionError(f"slept {seconds} s with stop set")
+
+    monkeypatch.setattr(time, "sleep", sleep)
+    agent = object.__new__(Agent)
+    agent.epoch, agent.stop = time.time() + 3600.0, True
+    agent.node = SimpleNamespace()  # no on_start: calling it would fail the test
+    agent.loop()

@@ -399,3 +399,43 @@ def test_a_live_run_the_floor_cannot_hold_is_refused_before_anything_starts(
         assert f"{field}: " in done.stderr
         assert "off the floor" in done.stderr or "inside obstacle" in done.stderr
         assert list(runs.iterdir()) == []
+
+
+def agent_config(tmp_path: Path, lines: str) -> Path:
+    """An agent config (``swarm.standalone``) for demo.toml's three robots."""
+    ends = "".join(f'r{n} = "tcp://127.0.0.1:{17300 + n}"\n' for n in range(3))
+    path = tmp_path / "agents.toml"
+    scenario = SCENARIOS / "demo.toml"
+    path.write_text(f'scenario = "{scenario}"\n{lines}\n[endpoints]\n{ends}', encoding="utf-8")
+    return path
+
+
+@pytest.mark.parametrize(
+    ("lines", "message"),
+    [
+        pytest.param(
+            "start_at = 1765620000000.0",
+            "start_at: 1765620000000 is 20414972 days from now (at most 7); "
+            "expected Unix seconds, not milliseconds",
+            id="milliseconds",
+        ),
+        pytest.param(
+            "start_at = 1.0\nduration_s = 60",
+            "start_at: a run from 1970-01-01 00:00:01 UTC for duration_s 60 ended ",
+            id="long-past",
+        ),
+    ],
+)
+def test_swarm_agent_refuses_a_start_too_far_or_already_over(
+    capsys: pytest.CaptureFixture[str],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    lines: str,
+    message: str,
+) -> None:
+    monkeypatch.setattr("time.time", lambda: 1766400000.0)  # 2026-12-22 10:40 UTC
+    path = agent_config(tmp_path, lines)
+    code, out, err = run(capsys, "agent", "--id", "r0", "--config", str(path))
+    assert (code, out) == (2, "")
+    assert err.startswith(f"swarm: {path}: {message}") and err.count("\n") == 1, err
+    assert not (tmp_path / "swarm-agents").exists(), "refused before the run directory"

@@ -303,3 +303,34 @@ def test_ctrl_c_on_swarm_run_stops_every_process_it_started(tmp_path, sig):
     summary = json.loads(out)
     assert summary["interrupted"] is True and summary["violations"] == 0
     assert trace.exists()
+
+
+def test_swarm_agent_says_when_it_starts_and_sigterm_ends_the_wait(tmp_path):
+    """A start a minute away: one line says when; SIGTERM ends the wait at once, exit 0,
+    and the trace holds the (empty) applied log."""
+    (tmp_path / "fleet.toml").write_text(
+        scenario_text("x", 5.0, [{"id": "h0", "x": 3.0, "y": 3.0, "battery": 100}], [])
+    )
+    (port,) = free_ports(1)
+    config = tmp_path / "agents.toml"
+    config.write_text(
+        f'scenario = "fleet.toml"\nstart_at = {time.time() + 60.0}\n'
+        f'[endpoints]\nh0 = "tcp://127.0.0.1:{port}"\n'
+    )
+    command = [sys.executable, "-m", "swarm.cli", "agent", "--config", str(config), "--id", "h0"]
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        assert until(lambda: (tmp_path / "swarm-agents" / "h0" / "endpoints" / "h0").exists(), 20)
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(timeout=5)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    with pytest.raises(ProcessLookupError):
+        os.kill(proc.pid, 0)
+    err = proc.stderr.read()
+    assert code == 0, err
+    assert "swarm agent h0: starts at " in err and "Ctrl-C or SIGTERM ends the wait" in err
+    events = traces.read(tmp_path / "swarm-agents" / "h0" / "trace" / "h0.jsonl")
+    assert [e["event"] for e in events] == ["applied_log"]
