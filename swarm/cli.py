@@ -273,13 +273,17 @@ def _agent(args: argparse.Namespace) -> int:
 
     from swarm import agent
     from swarm.standalone import prepare, start_notice
+    from swarm.transport import BindError
 
     run = prepare(args.config, args.id)
     print(f"swarm agent {args.id}: run directory {run}", file=sys.stderr)
     notice = start_notice(run, args.id, time.time())
     if notice:
         print(notice, file=sys.stderr)
-    return agent.main(["--id", args.id, "--run", str(run)])
+    try:
+        return agent.main(["--id", args.id, "--run", str(run)])
+    except BindError as exc:  # the config's own endpoint: say which key to fix
+        raise UsageError(f"{args.config}: endpoints.{args.id}: {exc}") from None
 
 
 def _check(args: argparse.Namespace) -> int:

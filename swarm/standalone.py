@@ -21,7 +21,9 @@ refused too) and
 lays out ``RUN_DIR/ID/`` as the launcher would for that one robot:
 ``config.json`` with ``bind`` set to the robot's own endpoint, and
 ``endpoints/`` already holding every peer's.  Then the ordinary agent
-(``swarm.agent``) runs in this process: it binds its endpoint (any host), and
+(``swarm.agent``) runs in this process: it binds its endpoint (any host; one it
+cannot bind -- not an address of this host, a port in use -- exits 2 naming
+the endpoint and the system's reason), and
 connects to the peers (ZeroMQ reconnects by itself until they are up; sends
 before that fail and are counted under ``ROUTER_MANDATORY``).  Without
 ``start_at`` the robot starts ``START_IN_S`` after it is launched; a start more
@@ -123,13 +125,21 @@ def _utc(unix_s: float) -> str:
     return time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(unix_s))
 
 
+PORTS = "a port from 1 to 65535"
+
+
+def _fixed_port(port: str) -> bool:
+    """A TCP port one can bind and others connect to: 1..65535 (0 would be the OS's pick)."""
+    return port.isdigit() and 1 <= int(port) <= 65535
+
+
 def _endpoints(table: Any, robots: list[str]) -> dict[str, str]:
     out = {}
     for robot in robots:
         endpoint = s.string(table, robot, "endpoints")
         host, _, port = endpoint.removeprefix("tcp://").rpartition(":")
-        if not endpoint.startswith("tcp://") or not host or not port.isdigit() or int(port) == 0:
-            raise s.fail("endpoints", robot, "tcp://HOST:PORT with a fixed port", endpoint)
+        if not endpoint.startswith("tcp://") or not host or not _fixed_port(port):
+            raise s.fail("endpoints", robot, f"tcp://HOST:PORT with {PORTS}", endpoint)
         out[robot] = endpoint
     s.closed(table, set(robots), "endpoints")
     if len(set(out.values())) != len(out):

@@ -28,6 +28,7 @@ from dataclasses import replace
 import numpy as np
 import zmq
 
+from consensus.errors import UsageError
 from netsim.links import Link, LinkModel
 
 POLL_LIMIT = 4096
@@ -43,6 +44,10 @@ builds a new enum object, and ``send_multipart``/``recv_multipart`` do that per 
 (so does every ``getsockopt``, to look up the option's type).  Measured on loopback:
 sending ``[id, frame]`` 4.2 -> 2.2 us; reading one 5.2 -> 1.9 us, parts read as
 frames until ``Frame.more`` is false and the queue until ``Again``."""
+
+
+class BindError(UsageError):
+    """The robot's own endpoint cannot be bound: the message names it and the OS's reason."""
 
 
 class Transport:
@@ -66,7 +71,11 @@ class Transport:
         self.socket.setsockopt(zmq.SNDHWM, hwm)
         self.socket.setsockopt(zmq.RCVHWM, hwm)
         self.socket.setsockopt(zmq.LINGER, 0)
-        self.endpoint = _bind(self.socket, endpoint)
+        try:
+            self.endpoint = _bind(self.socket, endpoint)
+        except zmq.ZMQError as exc:  # not this host's address, a port in use, no such host
+            self.socket.close(linger=0)
+            raise BindError(f"cannot bind {endpoint}: {zmq.strerror(exc.errno)}") from None
         self.poller = zmq.Poller()
         self.poller.register(self.socket, zmq.POLLIN)
         self.model, self.seed = link, seed

@@ -401,9 +401,10 @@ def test_a_live_run_the_floor_cannot_hold_is_refused_before_anything_starts(
         assert list(runs.iterdir()) == []
 
 
-def agent_config(tmp_path: Path, lines: str) -> Path:
+def agent_config(tmp_path: Path, lines: str = "", r0: str = "tcp://127.0.0.1:17300") -> Path:
     """An agent config (``swarm.standalone``) for demo.toml's three robots."""
-    ends = "".join(f'r{n} = "tcp://127.0.0.1:{17300 + n}"\n' for n in range(3))
+    others = "".join(f'r{n} = "tcp://127.0.0.1:{17300 + n}"\n' for n in (1, 2))
+    ends = f'r0 = "{r0}"\n{others}'
     path = tmp_path / "agents.toml"
     scenario = SCENARIOS / "demo.toml"
     path.write_text(f'scenario = "{scenario}"\n{lines}\n[endpoints]\n{ends}', encoding="utf-8")
@@ -439,3 +440,49 @@ def test_swarm_agent_refuses_a_start_too_far_or_already_over(
     assert (code, out) == (2, "")
     assert err.startswith(f"swarm: {path}: {message}") and err.count("\n") == 1, err
     assert not (tmp_path / "swarm-agents").exists(), "refused before the run directory"
+
+
+@pytest.mark.parametrize(
+    ("endpoint", "tail"),
+    [
+        pytest.param(
+            "tcp://127.0.0.1:99999",
+            'expected tcp://HOST:PORT with a port from 1 to 65535, got "tcp://127.0.0.1:99999"',
+            id="port-out-of-range",
+        ),
+        pytest.param(
+            "tcp://10.99.0.1:17101",
+            "cannot bind tcp://10.99.0.1:17101: Cannot assign requested address",
+            id="not-this-host",
+        ),
+        pytest.param(
+            "tcp://nonexistent.invalid:17101",
+            "cannot bind tcp://nonexistent.invalid:17101: No such device",
+            id="no-such-host",
+        ),
+        pytest.param(None, "Address already in use", id="port-in-use"),
+    ],
+)
+def test_swarm_agent_refuses_an_endpoint_it_cannot_bind(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, endpoint: str | None, tail: str
+) -> None:
+    """Exit 2 with one line naming the config, the robot's endpoint and the reason --
+    an impossible port at load, a bind the system refuses when the agent starts."""
+    import socket
+
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    try:
+        busy = f"tcp://127.0.0.1:{taken.getsockname()[1]}"
+        path = agent_config(tmp_path, r0=endpoint or busy)
+        code, out, err = run(capsys, "agent", "--id", "r0", "--config", str(path))
+    finally:
+        taken.close()
+    assert (code, out) == (2, "")
+    lines = err.splitlines()
+    assert (
+        lines[0].startswith("swarm agent r0: run directory ") or endpoint == "tcp://127.0.0.1:99999"
+    )
+    assert lines[-1].startswith(f"swarm: {path}: endpoints.r0: ") and lines[-1].endswith(tail)
+    assert len(lines) <= 2, err

@@ -201,7 +201,7 @@ def test_swarm_agent_refuses_a_bad_config_in_one_line(tmp_path):
     )
     assert out.returncode == 2
     assert out.stderr.strip() == (
-        f"swarm: {config}: endpoints.h0: expected tcp://HOST:PORT with a fixed port, "
+        f"swarm: {config}: endpoints.h0: expected tcp://HOST:PORT with a port from 1 to 65535, "
         f'got "tcp://127.0.0.1:0"'
     )
     config.write_text('scenario = "fleet.toml"\n[endpoints]\nh0 = "tcp://127.0.0.1:7000"\n')
