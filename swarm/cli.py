@@ -13,10 +13,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import signal
 import sys
 from collections.abc import Sequence
 from importlib import resources
+from pathlib import Path
 from typing import Any
 
 from consensus.errors import UsageError
@@ -297,12 +299,11 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
-    from pathlib import Path
-
     from swarm.launch import check_floor, launch
     from swarm.submit import read_tasks
 
     duration = _seconds_of_run(scenario.duration_s if args.duration is None else args.duration)
+    trace_path = writable_file(args.trace, "--trace")
     check_floor(scenario)  # refused before it says what it will run
     tasks = read_tasks(args.tasks, timed=True) if args.tasks else None
     if not args.json:
@@ -315,7 +316,7 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
         scenario,
         text,
         duration_s=duration,
-        trace_path=Path(args.trace),
+        trace_path=trace_path,
         show=not args.json,
         tasks=tasks,
     )
@@ -349,6 +350,26 @@ def _seconds_of_run(duration: float) -> float:
     if not (math.isfinite(duration) and duration > 0):
         raise UsageError(f"--duration: expected a positive number of seconds, got {duration}")
     return duration
+
+
+def writable_file(path: str, flag: str) -> Path:
+    """``path`` as a file this process may create or replace, else UsageError naming
+    ``flag`` and the reason: its directory missing, not a directory or not writable, or
+    ``path`` a directory or an unwritable file.  Checked before a command that ends by
+    writing it runs -- a whole live run lost to a typo in ``--trace`` otherwise."""
+    file = Path(path)
+    parent = file.parent  # "t.jsonl": the current directory
+    if file.is_dir():
+        raise UsageError(f"{flag}: {path}: is a directory")
+    if not parent.exists():
+        raise UsageError(f"{flag}: {path}: directory {parent} does not exist")
+    if not parent.is_dir():
+        raise UsageError(f"{flag}: {path}: {parent} is not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag}: {path}: directory {parent} is not writable")
+    if file.exists() and not os.access(file, os.W_OK):
+        raise UsageError(f"{flag}: {path}: not writable")
+    return file
 
 
 def _only_with(args: argparse.Namespace, flags: Sequence[str], mode: str) -> None:

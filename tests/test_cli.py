@@ -326,6 +326,15 @@ REFUSALS = {
     "faults-live-duration-inf": (["faults", "--live", "--duration", "inf"], DURATION + "inf"),
     "run-duration-zero": (["run", "--duration", "0"], DURATION + "0.0"),
     "run-duration-inf": (["run", "--duration", "inf"], DURATION + "inf"),
+    "run-trace-no-dir": (
+        ["run", "--trace", "/nonexistent/t.jsonl"],
+        "--trace: /nonexistent/t.jsonl: directory /nonexistent does not exist",
+    ),
+    "run-trace-a-dir": (["run", "--trace", str(REPO)], f"--trace: {REPO}: is a directory"),
+    "run-trace-under-a-file": (
+        ["run", "--trace", f"{REPO}/README.md/t.jsonl"],
+        f"--trace: {REPO}/README.md/t.jsonl: {REPO}/README.md is not a directory",
+    ),
     "run-tasks-missing": (
         ["run", "--tasks", "/nonexistent/tasks.json"],
         "/nonexistent/tasks.json: cannot read: No such file or directory",
