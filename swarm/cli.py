@@ -299,13 +299,15 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
-    from swarm.launch import check_floor, launch
+    from swarm.launch import check_floor, check_timed_tasks, launch
     from swarm.submit import read_tasks
 
     duration = _seconds_of_run(scenario.duration_s if args.duration is None else args.duration)
     trace_path = writable_file(args.trace, "--trace")
     check_floor(scenario)  # refused before it says what it will run
     tasks = read_tasks(args.tasks, timed=True) if args.tasks else None
+    if tasks:
+        check_timed_tasks(scenario, duration, tasks, args.tasks)
     if not args.json:
         print(
             f"swarm run: '{scenario.name}': {len(scenario.robots)} robot processes over ZeroMQ "
@@ -327,7 +329,8 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
         print()
         print(
             f"tasks completed {summary['tasks_completed']}/{summary['tasks_total']} "
-            f"({summary['tasks_claimed']} claimed, {summary['tasks_submitted']} submitted)  "
+            f"({summary['tasks_claimed']} claimed, {summary['tasks_submitted']} submitted"
+            f"{_not_submitted(summary['tasks_not_submitted'])})  "
             f"distance driven {summary['distance_driven_m'] or 0:.1f} m  "
             f"time-to-claim p50 {_seconds(lat['p50'])} p95 {_seconds(lat['p95'])}  "
             f"violations {summary['violations']}  trace {summary['trace']}"
@@ -343,6 +346,11 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
         )
         return 1
     return 0 if summary["violations"] == 0 else 1
+
+
+def _not_submitted(count: int) -> str:
+    """The summary's word on ``--tasks`` entries the run ended before (none: nothing)."""
+    return f", {count} not submitted: due after the run's end" if count else ""
 
 
 def _seconds_of_run(duration: float) -> float:

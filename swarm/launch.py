@@ -19,7 +19,11 @@ At the end it merges the traces, runs the checker (``swarm.trace``) and
 returns the summary: ``tasks_completed``, ``tasks_total``,
 ``claim_latency_s`` {p50, p95}, ``messages``, ``violations``, ``trace`` -- and
 ``tasks_claimed`` (tasks with a committed claim: on a large floor and a short
-run most are still being driven to or worked on when it ends).
+run most are still being driven to or worked on when it ends) -- and with
+``--tasks FILE``, ``tasks_submitted`` and ``tasks_not_submitted`` (entries whose
+``arrival_s`` came after the run's end, or after a Ctrl-C).  Every entry of the file
+is checked as ``swarm submit`` checks one before anything starts
+(``check_timed_tasks``).
 
 A run on the floor is refused before anything starts if the floor cannot
 hold it (``check_floor``): every robot must stand, and every task and dock lie, where
@@ -50,7 +54,7 @@ from swarm import trace as traces
 from swarm.control import Control
 from swarm.lifecycle import launched_env
 from swarm.scenario import Scenario
-from swarm.submit import DEFAULT_SLOTS
+from swarm.submit import DEFAULT_SLOTS, TaskSource
 
 START_DELAY_S = 1.5
 GRACE_S = 3.0
@@ -152,7 +156,7 @@ class Launch:
         elapsed = time.time() - self.epoch
         due = [t for t in self.timed_tasks if _arrival(t) <= elapsed]
         self.timed_tasks = self.timed_tasks[len(due) :]
-        return [{k: v for k, v in t.items() if k != "arrival_s"} for t in due]
+        return [_untimed(t) for t in due]
 
     def stop(self) -> None:
         """SIGTERM every child by PID, then SIGKILL stragglers; reap all.  After the
@@ -220,6 +224,7 @@ class Launch:
             "tasks_claimed": len(latencies),
             "tasks_total": len(self.scenario.tasks) + len(submitted),
             "tasks_submitted": len(submitted),
+            "tasks_not_submitted": len(self.timed_tasks),
             "claim_latency_s": _percentiles(latencies),
             "messages": counts,
             "violations": len(problems),
@@ -271,6 +276,23 @@ def check_floor(scenario: Scenario) -> None:
         roadmap.check(dock, f"{scenario.source}: world.docks[{n}]")
 
 
+def check_timed_tasks(
+    scenario: Scenario, duration_s: float, entries: list[Any], source: str
+) -> None:
+    """UsageError naming ``source`` and the entry's own index in it unless every
+    ``--tasks`` entry would be accepted at its ``arrival_s`` as ``swarm submit`` accepts
+    one (``swarm.submit.TaskSource``: its fields, a free id, a capable robot, a point of
+    the floor), checked in file order against a scratch inbox before anything starts.
+    Mid-run, a refusal was only written to the trace, numbered within its batch."""
+    scenario = scenario.streamed(duration_s)  # the ids the run will have taken
+    with tempfile.TemporaryDirectory(prefix="swarm-tasks-check-") as scratch:
+        tasks = TaskSource(Path(scratch), scenario, max(DEFAULT_SLOTS, len(entries)))
+        for n, entry in enumerate(entries):
+            task = tasks._check(_untimed(entry), f"{source}: tasks[{n}]", _arrival(entry))
+            tasks.taken.add(task.id)  # a later entry with this id is refused, as at submit
+            tasks.accepted.append(task)
+
+
 def _wait_all(procs: Sequence[subprocess.Popen[bytes]], deadline: float) -> None:
     """Reap every process that exits before ``deadline`` (wall clock)."""
     for proc in procs:
@@ -282,6 +304,13 @@ def _wait_all(procs: Sequence[subprocess.Popen[bytes]], deadline: float) -> None
 
 def _arrival(entry: Any) -> float:
     return float(entry.get("arrival_s", 0.0)) if isinstance(entry, dict) else 0.0
+
+
+def _untimed(entry: Any) -> Any:
+    """A ``--tasks`` entry as ``swarm submit`` takes it: without its ``arrival_s``."""
+    return (
+        {k: v for k, v in entry.items() if k != "arrival_s"} if isinstance(entry, dict) else entry
+    )
 
 
 def _claim_latencies(events: list[dict[str, Any]], tasks: Sequence[Task]) -> list[float]:

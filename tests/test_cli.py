@@ -495,3 +495,42 @@ def test_swarm_agent_refuses_an_endpoint_it_cannot_bind(
     )
     assert lines[-1].startswith(f"swarm: {path}: endpoints.r0: ") and lines[-1].endswith(tail)
     assert len(lines) <= 2, err
+
+
+def pick(tid: str, x: float, arrival: float) -> dict:
+    return {"id": tid, "position": [x, 5], "skill": "pick", "arrival_s": arrival}
+
+
+@pytest.mark.parametrize(
+    ("entries", "tail"),
+    [
+        pytest.param(
+            [pick("early", 5, 2), pick("late", 6, 100), pick("bad", 500, 1)],
+            "tasks[2].position: (500.0, 5.0) is off the floor",
+            id="off-the-floor",
+        ),
+        pytest.param(
+            [pick("early", 5, 2), {**pick("heavy", 5, 1), "skill": "weld"}],
+            "tasks[1]: no robot has skill 'weld'",
+            id="no-capable-robot",
+        ),
+        pytest.param(
+            [pick("twice", 5, 2), pick("twice", 6, 3)],
+            "tasks[1].id: 'twice' is already a task of this swarm",
+            id="duplicate-id",
+        ),
+        pytest.param(
+            [{**pick("odd", 5, 2), "colour": "red"}], "tasks[0].colour: unknown key", id="field"
+        ),
+    ],
+)
+def test_run_tasks_are_checked_before_anything_starts_naming_the_files_index(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, entries: list, tail: str
+) -> None:
+    """As ``swarm submit`` would refuse them, each at its arrival; mid-run such a
+    refusal was only in the trace, numbered within its batch."""
+    path = tmp_path / "tasks.json"
+    path.write_text(json.dumps(entries), encoding="utf-8")
+    code, out, err = run(capsys, "run", "--duration", "8", "--tasks", str(path))
+    assert (code, out) == (2, "")
+    assert err.startswith(f"swarm: {path}: {tail}") and err.count("\n") == 1, err

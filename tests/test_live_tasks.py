@@ -334,3 +334,24 @@ def test_swarm_agent_says_when_it_starts_and_sigterm_ends_the_wait(tmp_path):
     assert "swarm agent h0: starts at " in err and "Ctrl-C or SIGTERM ends the wait" in err
     events = traces.read(tmp_path / "swarm-agents" / "h0" / "trace" / "h0.jsonl")
     assert [e["event"] for e in events] == ["applied_log"]
+
+
+def test_swarm_run_tasks_says_how_many_arrive_after_the_end(tmp_path, monkeypatch):
+    """``--tasks``: an entry due after the run's end is never submitted, and the summary
+    counts it instead of saying nothing."""
+    monkeypatch.setenv("SWARM_HOME", str(tmp_path / "home"))
+    tasks = tmp_path / "tasks.json"
+    tasks.write_text(
+        json.dumps(
+            [
+                {"id": "early", "position": [5, 5], "skill": "pick", "arrival_s": 1},
+                {"id": "late", "position": [6, 5], "skill": "pick", "arrival_s": 100},
+            ]
+        )
+    )
+    command = [sys.executable, "-m", "swarm.cli", "run", "--json", "--duration", "6"]
+    command += ["--tasks", str(tasks), "--trace", str(tmp_path / "run.jsonl")]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=90, check=False)
+    assert done.returncode == 0, done.stderr[-2000:]
+    summary = json.loads(done.stdout)
+    assert (summary["tasks_submitted"], summary["tasks_not_submitted"]) == (1, 1)
