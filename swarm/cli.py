@@ -25,6 +25,10 @@ from consensus.errors import UsageError
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
+DEFAULT_TRACE = "swarm-trace.jsonl"
+"""Where ``swarm run`` writes its merged trace unless ``--trace`` says."""
+LIVE_ONLY = ("duration", "trace", "tasks")
+"""``swarm run`` flags only a live run uses: ``--sim`` allocates once, in-process."""
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -83,7 +87,7 @@ def _parser() -> argparse.ArgumentParser:
         "--robots", type=int, default=None, help="N robots: the scenario's first N, or copies"
     )
     run.add_argument("--duration", type=float, default=None, help="seconds (live)")
-    run.add_argument("--trace", default="swarm-trace.jsonl", help="merged trace (live)")
+    run.add_argument("--trace", default=None, help=f"merged trace (live; default {DEFAULT_TRACE})")
     run.add_argument(
         "--tasks", default=None, help="JSON list of tasks to submit (each with arrival_s)"
     )
@@ -303,7 +307,7 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
     from swarm.submit import read_tasks
 
     duration = _seconds_of_run(scenario.duration_s if args.duration is None else args.duration)
-    trace_path = writable_file(args.trace, "--trace")
+    trace_path = writable_file(args.trace or DEFAULT_TRACE, "--trace")
     check_floor(scenario)  # refused before it says what it will run
     tasks = read_tasks(args.tasks, timed=True) if args.tasks else None
     if tasks:
@@ -381,7 +385,8 @@ def writable_file(path: str, flag: str) -> Path:
 
 
 def _only_with(args: argparse.Namespace, flags: Sequence[str], mode: str) -> None:
-    """Refuse ``swarm faults`` flags that belong to the other ``mode``."""
+    """Refuse flags given (not None) that belong to the other ``mode``: ``swarm faults
+    --sim`` and ``--live``, ``swarm run --sim`` and a live run."""
     for flag in flags:
         if getattr(args, flag) is not None:
             raise UsageError(f"--{flag}: only with {mode}")
@@ -476,6 +481,8 @@ def _print_live_report(report: dict[str, Any]) -> None:
 def _run(args: argparse.Namespace) -> int:
     from experiments.allocate import allocate
 
+    if args.sim:
+        _only_with(args, LIVE_ONLY, "a live run (not --sim)")
     scenario, text = _read_scenario(args.scenario)
     if args.robots is not None:
         from swarm.roster import with_robots

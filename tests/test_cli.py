@@ -304,6 +304,7 @@ def test_the_run_summary_gives_latencies_to_the_millisecond():
 
 
 DURATION = "--duration: expected a positive number of seconds, got "
+SIM_ONLY = "--{}: only with a live run (not --sim)"
 REFUSALS = {
     "sim-seed": (
         ["sim", str(SCENARIOS / "demo.toml"), "--seed", "-1"],
@@ -335,6 +336,9 @@ REFUSALS = {
         ["run", "--trace", f"{REPO}/README.md/t.jsonl"],
         f"--trace: {REPO}/README.md/t.jsonl: {REPO}/README.md is not a directory",
     ),
+    "run-sim-duration": (["run", "--sim", "--duration", "5"], SIM_ONLY.format("duration")),
+    "run-sim-tasks": (["run", "--sim", "--tasks", "t.json"], SIM_ONLY.format("tasks")),
+    "run-sim-trace": (["run", "--sim", "--trace", "/no/dir/t.jsonl"], SIM_ONLY.format("trace")),
     "run-tasks-missing": (
         ["run", "--tasks", "/nonexistent/tasks.json"],
         "/nonexistent/tasks.json: cannot read: No such file or directory",
