@@ -62,7 +62,7 @@ from netsim.topology import RepairRotation, holdoff_for, is_full_mesh
 from swarm import wire
 from swarm.arrivals import Arrivals
 from swarm.drive import TICK_S, Driver
-from swarm.lifecycle import run_until_stopped
+from swarm.lifecycle import follow_launcher, run_until_stopped
 from swarm.scenario import Scenario, loads
 from swarm.submit import read_inbox
 from swarm.transport import Transport
@@ -470,6 +470,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--id", required=True)
     parser.add_argument("--run", required=True, type=Path)
     args = parser.parse_args(argv)
+    follow_launcher()  # from the start: building the agent waits for the floor's endpoints
     agent = Agent(args.id, args.run)
 
     def body() -> None:

@@ -39,6 +39,7 @@ from typing import Any
 
 LAUNCHER_ENV = "SWARM_LAUNCHER_PID"
 ORPHAN_POLL_S = 0.5
+WATCH_THREAD = "launcher-watch"
 
 
 def launched_env() -> dict[str, str]:
@@ -50,17 +51,27 @@ def run_until_stopped(node: Any, body: Callable[[], None]) -> int:
     def stop(signum: int, frame: Any) -> None:
         node.stop = True
 
-    launcher = os.environ.get(LAUNCHER_ENV)
-    for sig in (signal.SIGTERM, signal.SIGINT, *([signal.SIGHUP] if launcher else [])):
+    launched = bool(os.environ.get(LAUNCHER_ENV))
+    for sig in (signal.SIGTERM, signal.SIGINT, *([signal.SIGHUP] if launched else [])):
         signal.signal(sig, stop)
-    if launcher:
-        watch_launcher(int(launcher))
+    follow_launcher()  # after the handlers: its SIGTERM must find them
     try:
         body()
     finally:
         node.close()
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
     return 0
+
+
+def follow_launcher() -> bool:
+    """Watch this process's launcher, if one started it (``LAUNCHER_ENV``); True if so.
+    Once per process: a node that waits while it is built (an agent, for the floor's
+    endpoints) calls it first, and ``run_until_stopped`` again -- an orphan still
+    being built ends at once (SIGTERM's default: nothing is recorded yet)."""
+    launcher = os.environ.get(LAUNCHER_ENV)
+    if launcher and not any(t.name == WATCH_THREAD for t in threading.enumerate()):
+        watch_launcher(int(launcher))
+    return bool(launcher)
 
 
 def watch_launcher(launcher: int) -> threading.Thread:
@@ -74,6 +85,6 @@ def watch_launcher(launcher: int) -> threading.Thread:
             time.sleep(ORPHAN_POLL_S)
         signal.pthread_kill(main, signal.SIGTERM)  # interrupts the main thread's wait
 
-    thread = threading.Thread(target=watch, name="launcher-watch", daemon=True)
+    thread = threading.Thread(target=watch, name=WATCH_THREAD, daemon=True)
     thread.start()
     return thread

@@ -350,10 +350,12 @@ def gone(pid: int) -> bool:
     return stat.rsplit(")", 1)[1].split()[0] == "Z"
 
 
-def test_the_children_of_a_sigkilled_launcher_stop_themselves(tmp_path, monkeypatch):
+@pytest.mark.parametrize("when", ["starting", "running"])
+def test_the_children_of_a_sigkilled_launcher_stop_themselves(tmp_path, monkeypatch, when):
     """SIGKILL leaves the launcher no chance to stop anyone: each child notices it lost
     its parent and stops as on SIGTERM (``swarm.lifecycle``), its trace closed with the
-    applied log -- within seconds, not at the scenario's end."""
+    applied log -- within seconds, not at the scenario's end; also while the children
+    are still starting (waiting for the floor, their peers or the epoch)."""
     import subprocess
     import sys
 
@@ -371,16 +373,23 @@ def test_the_children_of_a_sigkilled_launcher_stop_themselves(tmp_path, monkeypa
         cmdline = Path(f"/proc/{children[-1]}/cmdline").read_bytes().split(b"\0")
         run_dir = Path(cmdline[cmdline.index(b"--run") + 1].decode())
         statuses = run_dir / "status"
-        assert until(lambda: len(list(statuses.glob("[!.]*.json"))) == 5, 30), "loops running"
+        if when == "running":
+            assert until(lambda: len(list(statuses.glob("[!.]*.json"))) == 5, 30), "looping"
         launcher.kill()
         launcher.wait()
-        assert until(lambda: all(gone(pid) for pid in children), 5), "children outlived it"
+        limit = 5 if when == "running" else 15  # starting: imports first, ~3 s on 2 cores
+        assert until(lambda: all(gone(pid) for pid in children), limit), "children outlived it"
     finally:
         launcher.kill()
         launcher.wait()
         for pid in children:
             if not gone(pid):
                 os.kill(pid, signal.SIGKILL)
+    if when == "starting":  # one still being built ends at once: nothing to record yet
+        for path in (run_dir / "trace").glob("*.jsonl"):
+            events = traces.read(path)
+            assert not events or events[-1]["event"] in ("applied_log", "world_final"), path
+        return
     for robot in ("amr-1", "amr-2", "amr-3", "drone-1", "arm-1"):
         events = traces.read(run_dir / "trace" / f"{robot}.jsonl")
         assert events[-1]["event"] == "applied_log", robot
