@@ -75,7 +75,8 @@ class Transport:
             self.endpoint = _bind(self.socket, endpoint)
         except zmq.ZMQError as exc:  # not this host's address, a port in use, no such host
             self.socket.close(linger=0)
-            raise BindError(f"cannot bind {endpoint}: {zmq.strerror(exc.errno)}") from None
+            reason = zmq.strerror(exc.errno) if exc.errno else str(exc)  # without "(addr=...)"
+            raise BindError(f"cannot bind {endpoint}: {reason}") from None
         self.poller = zmq.Poller()
         self.poller.register(self.socket, zmq.POLLIN)
         self.model, self.seed = link, seed
