@@ -12,10 +12,13 @@ environment (``launched_env``: ``SWARM_LAUNCHER_PID``), and a watcher thread
 in the child sends the main thread SIGTERM once ``os.getppid()`` is no longer
 that PID (the child was re-parented), checked every ``ORPHAN_POLL_S`` -- the
 same clean stop as a SIGTERM from the launcher: trace flushed, applied log
-written.  SIGHUP is a stop signal too for such a child: when the launcher
-dies, the kernel sends SIGHUP and SIGCONT to its orphaned process group if a
-member is stopped (a paused robot), and SIGHUP's default would kill every
-child without closing.  A process without that variable (``swarm agent`` by
+written.  A paused sibling (``swarm pause``: SIGSTOP) cannot notice anything,
+so the watcher first sends SIGCONT to its process group -- the launcher's,
+which all its children share; continuing a process that runs is a no-op.
+SIGHUP is a stop signal too for such a child: when the launcher dies, the
+kernel itself sends SIGHUP and SIGCONT to a newly orphaned process group with
+a stopped member (``swarm run &`` from an interactive shell), and SIGHUP's
+default would kill every child without closing.  A process without that variable (``swarm agent`` by
 hand, ``swarm.standalone``) has no launcher and is not watched.
 
 Why a ``getppid`` watch rather than ``prctl(PR_SET_PDEATHSIG)``: the death
@@ -83,6 +86,7 @@ def watch_launcher(launcher: int) -> threading.Thread:
     def watch() -> None:
         while os.getppid() == launcher:
             time.sleep(ORPHAN_POLL_S)
+        os.killpg(os.getpgrp(), signal.SIGCONT)  # a paused sibling must be able to stop too
         signal.pthread_kill(main, signal.SIGTERM)  # interrupts the main thread's wait
 
     thread = threading.Thread(target=watch, name=WATCH_THREAD, daemon=True)

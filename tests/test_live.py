@@ -350,12 +350,13 @@ def gone(pid: int) -> bool:
     return stat.rsplit(")", 1)[1].split()[0] == "Z"
 
 
-@pytest.mark.parametrize("when", ["starting", "running"])
+@pytest.mark.parametrize("when", ["starting", "running", "paused"])
 def test_the_children_of_a_sigkilled_launcher_stop_themselves(tmp_path, monkeypatch, when):
     """SIGKILL leaves the launcher no chance to stop anyone: each child notices it lost
     its parent and stops as on SIGTERM (``swarm.lifecycle``), its trace closed with the
     applied log -- within seconds, not at the scenario's end; also while the children
-    are still starting (waiting for the floor, their peers or the epoch)."""
+    are still starting (waiting for the floor, their peers or the epoch), and a paused
+    one (SIGSTOP, ``swarm pause``): its siblings continue it."""
     import subprocess
     import sys
 
@@ -373,11 +374,16 @@ def test_the_children_of_a_sigkilled_launcher_stop_themselves(tmp_path, monkeypa
         cmdline = Path(f"/proc/{children[-1]}/cmdline").read_bytes().split(b"\0")
         run_dir = Path(cmdline[cmdline.index(b"--run") + 1].decode())
         statuses = run_dir / "status"
-        if when == "running":
+        if when != "starting":
             assert until(lambda: len(list(statuses.glob("[!.]*.json"))) == 5, 30), "looping"
+        if when == "paused":
+            agent = next(
+                p for p in children if b"swarm.agent" in Path(f"/proc/{p}/cmdline").read_bytes()
+            )
+            os.kill(agent, signal.SIGSTOP)
         launcher.kill()
         launcher.wait()
-        limit = 5 if when == "running" else 15  # starting: imports first, ~3 s on 2 cores
+        limit = 15 if when == "starting" else 5  # starting: imports first, ~3 s on 2 cores
         assert until(lambda: all(gone(pid) for pid in children), limit), "children outlived it"
     finally:
         launcher.kill()
