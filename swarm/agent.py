@@ -18,8 +18,8 @@ measured from the shared epoch, those due together announced as one batch
 (``swarm.arrivals``).  Trace events go to ``DIR/trace/r3.jsonl``
 with ``t`` = seconds since the epoch (one machine: one time base); every
 second the agent writes ``DIR/status/r3.json`` for the dashboard.  SIGTERM
-ends the loop cleanly; the final trace line is the applied log, for
-``swarm check``.
+ends the loop cleanly -- also while the agent waits for its peers or for the
+epoch; the final trace line is the applied log, for ``swarm check``.
 
 With a floor (``config.json`` ``world``), the agent's ``swarm.drive.Driver``
 reads the robot's pose and battery from the floor process, plans its route
@@ -62,7 +62,7 @@ from netsim.topology import RepairRotation, holdoff_for, is_full_mesh
 from swarm import wire
 from swarm.arrivals import Arrivals
 from swarm.drive import TICK_S, Driver
-from swarm.lifecycle import run_until_stopped
+from swarm.lifecycle import follow_launcher, run_until_stopped
 from swarm.scenario import Scenario, loads
 from swarm.submit import read_inbox
 from swarm.transport import Transport
@@ -218,12 +218,14 @@ class Agent:
         (self.run / "endpoints" / f".{self.id}").replace(mine)  # peers never read half
         peers = [r.id for r in self.fleet.robots if r.id != self.id]
         deadline = self.peer_deadline()
-        while time.monotonic() < deadline:
+        while not self.stop and time.monotonic() < deadline:
             if set(peers) <= set(os.listdir(self.run / "endpoints")):
                 for peer in sorted(peers):
                     self.transport.add_peer(peer, (self.run / "endpoints" / peer).read_text())
                 return
             time.sleep(0.1)
+        if self.stop:
+            return  # stopped while waiting: the loop returns at once too
         raise SystemExit(f"agent {self.id}: peers did not publish endpoints by the deadline")
 
     def peer_deadline(self) -> float:
@@ -235,8 +237,10 @@ class Agent:
 
     # -- the loop -----------------------------------------------------------------
     def loop(self) -> None:
-        while (wait := self.epoch - time.time()) > 0:
+        while not self.stop and (wait := self.epoch - time.time()) > 0:
             time.sleep(min(wait, 0.25))  # 100 agents waking every 10 ms slow each other's start
+        if self.stop:
+            return  # SIGTERM before the start: nothing ran, close() records the empty log
         self.perform(self.node.on_start(self.clock.now()))
         next_tick, next_status = time.monotonic(), 0.0
         end = self.epoch + float(self.config["duration_s"])
@@ -466,6 +470,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--id", required=True)
     parser.add_argument("--run", required=True, type=Path)
     args = parser.parse_args(argv)
+    follow_launcher()  # from the start: building the agent waits for the floor's endpoints
     agent = Agent(args.id, args.run)
 
     def body() -> None:

@@ -25,6 +25,10 @@ from consensus.errors import UsageError
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
+DEFAULT_TRACE = "swarm-trace.jsonl"
+"""Where ``swarm run`` writes its merged trace unless ``--trace`` says."""
+LIVE_ONLY = ("duration", "trace", "tasks")
+"""``swarm run`` flags only a live run uses: ``--sim`` allocates once, in-process."""
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -84,7 +88,7 @@ def _parser() -> argparse.ArgumentParser:
         "--robots", type=int, default=None, help="N robots: the scenario's first N, or copies"
     )
     run.add_argument("--duration", type=float, default=None, help="seconds (live)")
-    run.add_argument("--trace", default="swarm-trace.jsonl", help="merged trace (live)")
+    run.add_argument("--trace", default=None, help=f"merged trace (live; default {DEFAULT_TRACE})")
     run.add_argument(
         "--tasks", default=None, help="JSON list of tasks to submit (each with arrival_s)"
     )
@@ -269,12 +273,21 @@ def _submit(args: argparse.Namespace) -> int:
 
 
 def _agent(args: argparse.Namespace) -> int:
+    import time
+
     from swarm import agent
-    from swarm.standalone import prepare
+    from swarm.standalone import prepare, start_notice
+    from swarm.transport import BindError
 
     run = prepare(args.config, args.id)
     print(f"swarm agent {args.id}: run directory {run}", file=sys.stderr)
-    return agent.main(["--id", args.id, "--run", str(run)])
+    notice = start_notice(run, args.id, time.time())
+    if notice:
+        print(notice, file=sys.stderr)
+    try:
+        return agent.main(["--id", args.id, "--run", str(run)])
+    except BindError as exc:  # the config's own endpoint: say which key to fix
+        raise UsageError(f"{args.config}: endpoints.{args.id}: {exc}") from None
 
 
 def _check(args: argparse.Namespace) -> int:
@@ -288,14 +301,15 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
-    from pathlib import Path
-
-    from swarm.launch import check_floor, launch
+    from swarm.launch import check_floor, check_timed_tasks, launch
     from swarm.submit import read_tasks
 
     duration = _seconds_of_run(scenario.duration_s if args.duration is None else args.duration)
+    trace_path = writable_file(args.trace or DEFAULT_TRACE, "--trace")
     check_floor(scenario)  # refused before it says what it will run
     tasks = read_tasks(args.tasks, timed=True) if args.tasks else None
+    if tasks:
+        check_timed_tasks(scenario, duration, tasks, args.tasks)
     if not args.json:
         print(
             f"swarm run: '{scenario.name}': {len(scenario.robots)} robot processes over ZeroMQ "
@@ -306,7 +320,7 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
         scenario,
         text,
         duration_s=duration,
-        trace_path=Path(args.trace),
+        trace_path=trace_path,
         show=not args.json,
         tasks=tasks,
     )
@@ -317,7 +331,8 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
         print()
         print(
             f"tasks completed {summary['tasks_completed']}/{summary['tasks_total']} "
-            f"({summary['tasks_claimed']} claimed, {summary['tasks_submitted']} submitted)  "
+            f"({summary['tasks_claimed']} claimed, {summary['tasks_submitted']} submitted"
+            f"{_not_submitted(summary['tasks_not_submitted'])})  "
             f"distance driven {summary['distance_driven_m'] or 0:.1f} m  "
             f"time-to-claim p50 {_seconds(lat['p50'])} p95 {_seconds(lat['p95'])}  "
             f"violations {summary['violations']}  trace {summary['trace']}"
@@ -351,6 +366,11 @@ def output_dir(value: str, flag: str = "--out") -> Path:
     return path
 
 
+def _not_submitted(count: int) -> str:
+    """The summary's word on ``--tasks`` entries the run ended before (none: nothing)."""
+    return f", {count} not submitted: due after the run's end" if count else ""
+
+
 def _seconds_of_run(duration: float) -> float:
     """``--duration`` of a live run: positive and finite (0 is refused, not taken as unset)."""
     if not (math.isfinite(duration) and duration > 0):
@@ -358,8 +378,29 @@ def _seconds_of_run(duration: float) -> float:
     return duration
 
 
+def writable_file(path: str, flag: str) -> Path:
+    """``path`` as a file this process may create or replace, else UsageError naming
+    ``flag`` and the reason: its directory missing, not a directory or not writable, or
+    ``path`` a directory or an unwritable file.  Checked before a command that ends by
+    writing it runs -- a whole live run lost to a typo in ``--trace`` otherwise."""
+    file = Path(path)
+    parent = file.parent  # "t.jsonl": the current directory
+    if file.is_dir():
+        raise UsageError(f"{flag}: {path}: is a directory")
+    if not parent.exists():
+        raise UsageError(f"{flag}: {path}: directory {parent} does not exist")
+    if not parent.is_dir():
+        raise UsageError(f"{flag}: {path}: {parent} is not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag}: {path}: directory {parent} is not writable")
+    if file.exists() and not os.access(file, os.W_OK):
+        raise UsageError(f"{flag}: {path}: not writable")
+    return file
+
+
 def _only_with(args: argparse.Namespace, flags: Sequence[str], mode: str) -> None:
-    """Refuse ``swarm faults`` flags that belong to the other ``mode``."""
+    """Refuse flags given (not None) that belong to the other ``mode``: ``swarm faults
+    --sim`` and ``--live``, ``swarm run --sim`` and a live run."""
     for flag in flags:
         if getattr(args, flag) is not None:
             raise UsageError(f"--{flag}: only with {mode}")
@@ -454,6 +495,8 @@ def _print_live_report(report: dict[str, Any]) -> None:
 def _run(args: argparse.Namespace) -> int:
     from experiments.allocate import allocate
 
+    if args.sim:
+        _only_with(args, LIVE_ONLY, "a live run (not --sim)")
     scenario, text = _read_scenario(args.scenario)
     if args.robots is not None:
         from swarm.roster import with_robots

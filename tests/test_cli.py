@@ -304,6 +304,7 @@ def test_the_run_summary_gives_latencies_to_the_millisecond():
 
 
 DURATION = "--duration: expected a positive number of seconds, got "
+SIM_ONLY = "--{}: only with a live run (not --sim)"
 REFUSALS = {
     "sim-seed": (
         ["sim", str(SCENARIOS / "demo.toml"), "--seed", "-1"],
@@ -347,6 +348,18 @@ REFUSALS = {
         ["plot", str(REPO / "docs" / "data" / "scaling.csv"), "--out", "/etc/passwd/x"],
         "--out /etc/passwd/x: cannot make the directory: Not a directory",
     ),
+    "run-trace-no-dir": (
+        ["run", "--trace", "/nonexistent/t.jsonl"],
+        "--trace: /nonexistent/t.jsonl: directory /nonexistent does not exist",
+    ),
+    "run-trace-a-dir": (["run", "--trace", str(REPO)], f"--trace: {REPO}: is a directory"),
+    "run-trace-under-a-file": (
+        ["run", "--trace", f"{REPO}/README.md/t.jsonl"],
+        f"--trace: {REPO}/README.md/t.jsonl: {REPO}/README.md is not a directory",
+    ),
+    "run-sim-duration": (["run", "--sim", "--duration", "5"], SIM_ONLY.format("duration")),
+    "run-sim-tasks": (["run", "--sim", "--tasks", "t.json"], SIM_ONLY.format("tasks")),
+    "run-sim-trace": (["run", "--sim", "--trace", "/no/dir/t.jsonl"], SIM_ONLY.format("trace")),
     "run-tasks-missing": (
         ["run", "--tasks", "/nonexistent/tasks.json"],
         "/nonexistent/tasks.json: cannot read: No such file or directory",
@@ -420,3 +433,129 @@ def test_a_live_run_the_floor_cannot_hold_is_refused_before_anything_starts(
         assert f"{field}: " in done.stderr
         assert "off the floor" in done.stderr or "inside obstacle" in done.stderr
         assert list(runs.iterdir()) == []
+
+
+def agent_config(tmp_path: Path, lines: str = "", r0: str = "tcp://127.0.0.1:17300") -> Path:
+    """An agent config (``swarm.standalone``) for demo.toml's three robots."""
+    others = "".join(f'r{n} = "tcp://127.0.0.1:{17300 + n}"\n' for n in (1, 2))
+    ends = f'r0 = "{r0}"\n{others}'
+    path = tmp_path / "agents.toml"
+    scenario = SCENARIOS / "demo.toml"
+    path.write_text(f'scenario = "{scenario}"\n{lines}\n[endpoints]\n{ends}', encoding="utf-8")
+    return path
+
+
+@pytest.mark.parametrize(
+    ("lines", "message"),
+    [
+        pytest.param(
+            "start_at = 1765620000000.0",
+            "start_at: 1765620000000 is 20414972 days from now (at most 7); "
+            "expected Unix seconds, not milliseconds",
+            id="milliseconds",
+        ),
+        pytest.param(
+            "start_at = 1.0\nduration_s = 60",
+            "start_at: a run from 1970-01-01 00:00:01 UTC for duration_s 60 ended ",
+            id="long-past",
+        ),
+    ],
+)
+def test_swarm_agent_refuses_a_start_too_far_or_already_over(
+    capsys: pytest.CaptureFixture[str],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    lines: str,
+    message: str,
+) -> None:
+    monkeypatch.setattr("time.time", lambda: 1766400000.0)  # 2026-12-22 10:40 UTC
+    path = agent_config(tmp_path, lines)
+    code, out, err = run(capsys, "agent", "--id", "r0", "--config", str(path))
+    assert (code, out) == (2, "")
+    assert err.startswith(f"swarm: {path}: {message}") and err.count("\n") == 1, err
+    assert not (tmp_path / "swarm-agents").exists(), "refused before the run directory"
+
+
+@pytest.mark.parametrize(
+    ("endpoint", "tail"),
+    [
+        pytest.param(
+            "tcp://127.0.0.1:99999",
+            'expected tcp://HOST:PORT with a port from 1 to 65535, got "tcp://127.0.0.1:99999"',
+            id="port-out-of-range",
+        ),
+        pytest.param(
+            "tcp://10.99.0.1:17101",
+            "cannot bind tcp://10.99.0.1:17101: Cannot assign requested address",
+            id="not-this-host",
+        ),
+        pytest.param(
+            "tcp://nonexistent.invalid:17101",
+            "cannot bind tcp://nonexistent.invalid:17101: No such device",
+            id="no-such-host",
+        ),
+        pytest.param(None, "Address already in use", id="port-in-use"),
+    ],
+)
+def test_swarm_agent_refuses_an_endpoint_it_cannot_bind(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, endpoint: str | None, tail: str
+) -> None:
+    """Exit 2 with one line naming the config, the robot's endpoint and the reason --
+    an impossible port at load, a bind the system refuses when the agent starts."""
+    import socket
+
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    try:
+        busy = f"tcp://127.0.0.1:{taken.getsockname()[1]}"
+        path = agent_config(tmp_path, r0=endpoint or busy)
+        code, out, err = run(capsys, "agent", "--id", "r0", "--config", str(path))
+    finally:
+        taken.close()
+    assert (code, out) == (2, "")
+    lines = err.splitlines()
+    assert (
+        lines[0].startswith("swarm agent r0: run directory ") or endpoint == "tcp://127.0.0.1:99999"
+    )
+    assert lines[-1].startswith(f"swarm: {path}: endpoints.r0: ") and lines[-1].endswith(tail)
+    assert len(lines) <= 2, err
+
+
+def pick(tid: str, x: float, arrival: float) -> dict:
+    return {"id": tid, "position": [x, 5], "skill": "pick", "arrival_s": arrival}
+
+
+@pytest.mark.parametrize(
+    ("entries", "tail"),
+    [
+        pytest.param(
+            [pick("early", 5, 2), pick("late", 6, 100), pick("bad", 500, 1)],
+            "tasks[2].position: (500.0, 5.0) is off the floor",
+            id="off-the-floor",
+        ),
+        pytest.param(
+            [pick("early", 5, 2), {**pick("heavy", 5, 1), "skill": "weld"}],
+            "tasks[1]: no robot has skill 'weld'",
+            id="no-capable-robot",
+        ),
+        pytest.param(
+            [pick("twice", 5, 2), pick("twice", 6, 3)],
+            "tasks[1].id: 'twice' is already a task of this swarm",
+            id="duplicate-id",
+        ),
+        pytest.param(
+            [{**pick("odd", 5, 2), "colour": "red"}], "tasks[0].colour: unknown key", id="field"
+        ),
+    ],
+)
+def test_run_tasks_are_checked_before_anything_starts_naming_the_files_index(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, entries: list, tail: str
+) -> None:
+    """As ``swarm submit`` would refuse them, each at its arrival; mid-run such a
+    refusal was only in the trace, numbered within its batch."""
+    path = tmp_path / "tasks.json"
+    path.write_text(json.dumps(entries), encoding="utf-8")
+    code, out, err = run(capsys, "run", "--duration", "8", "--tasks", str(path))
+    assert (code, out) == (2, "")
+    assert err.startswith(f"swarm: {path}: {tail}") and err.count("\n") == 1, err

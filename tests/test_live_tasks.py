@@ -201,7 +201,7 @@ def test_swarm_agent_refuses_a_bad_config_in_one_line(tmp_path):
     )
     assert out.returncode == 2
     assert out.stderr.strip() == (
-        f"swarm: {config}: endpoints.h0: expected tcp://HOST:PORT with a fixed port, "
+        f"swarm: {config}: endpoints.h0: expected tcp://HOST:PORT with a port from 1 to 65535, "
         f'got "tcp://127.0.0.1:0"'
     )
     config.write_text('scenario = "fleet.toml"\n[endpoints]\nh0 = "tcp://127.0.0.1:7000"\n')
@@ -303,3 +303,55 @@ def test_ctrl_c_on_swarm_run_stops_every_process_it_started(tmp_path, sig):
     summary = json.loads(out)
     assert summary["interrupted"] is True and summary["violations"] == 0
     assert trace.exists()
+
+
+def test_swarm_agent_says_when_it_starts_and_sigterm_ends_the_wait(tmp_path):
+    """A start a minute away: one line says when; SIGTERM ends the wait at once, exit 0,
+    and the trace holds the (empty) applied log."""
+    (tmp_path / "fleet.toml").write_text(
+        scenario_text("x", 5.0, [{"id": "h0", "x": 3.0, "y": 3.0, "battery": 100}], [])
+    )
+    (port,) = free_ports(1)
+    config = tmp_path / "agents.toml"
+    config.write_text(
+        f'scenario = "fleet.toml"\nstart_at = {time.time() + 60.0}\n'
+        f'[endpoints]\nh0 = "tcp://127.0.0.1:{port}"\n'
+    )
+    command = [sys.executable, "-m", "swarm.cli", "agent", "--config", str(config), "--id", "h0"]
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        assert until(lambda: (tmp_path / "swarm-agents" / "h0" / "endpoints" / "h0").exists(), 20)
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(timeout=5)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    with pytest.raises(ProcessLookupError):
+        os.kill(proc.pid, 0)
+    err = proc.stderr.read()
+    assert code == 0, err
+    assert "swarm agent h0: starts at " in err and "Ctrl-C or SIGTERM ends the wait" in err
+    events = traces.read(tmp_path / "swarm-agents" / "h0" / "trace" / "h0.jsonl")
+    assert [e["event"] for e in events] == ["applied_log"]
+
+
+def test_swarm_run_tasks_says_how_many_arrive_after_the_end(tmp_path, monkeypatch):
+    """``--tasks``: an entry due after the run's end is never submitted, and the summary
+    counts it instead of saying nothing."""
+    monkeypatch.setenv("SWARM_HOME", str(tmp_path / "home"))
+    tasks = tmp_path / "tasks.json"
+    tasks.write_text(
+        json.dumps(
+            [
+                {"id": "early", "position": [5, 5], "skill": "pick", "arrival_s": 1},
+                {"id": "late", "position": [6, 5], "skill": "pick", "arrival_s": 100},
+            ]
+        )
+    )
+    command = [sys.executable, "-m", "swarm.cli", "run", "--json", "--duration", "6"]
+    command += ["--tasks", str(tasks), "--trace", str(tmp_path / "run.jsonl")]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=90, check=False)
+    assert done.returncode == 0, done.stderr[-2000:]
+    summary = json.loads(done.stdout)
+    assert (summary["tasks_submitted"], summary["tasks_not_submitted"]) == (1, 1)
