@@ -341,7 +341,7 @@ def experiment_command(args: argparse.Namespace) -> int:
     exp = load_experiment(args.config)
     out = output_dir(args.out)
     if (out / f"{exp.name}.csv").is_dir():
-        raise UsageError(f"--out {args.out}: {out / exp.name}.csv: a directory, not a CSV")
+        raise UsageError(f"--out: {args.out}: {out / exp.name}.csv: a directory, not a CSV")
     if args.mode == "live" and (args.workers or 1) > 1:
         print(f"--mode live: runs one trial at a time; --workers {args.workers} ignored")
     began = time.perf_counter()

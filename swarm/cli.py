@@ -126,6 +126,8 @@ def _sim(args: argparse.Namespace) -> int:
     from swarm.simulate import simulate, write_trace
 
     config = SimConfig(ledger=NodeConfig(), check=True) if args.ledger else None
+    if args.trace:
+        writable_file(args.trace, "--trace")  # refused before the run, not after it
     scenario = load(args.scenario).streamed(args.until)
     result, summary = simulate(scenario, seed=args.seed, until=args.until, config=config)
     if args.trace:
@@ -161,6 +163,7 @@ def _faults(args: argparse.Namespace) -> int:
     if args.trace:
         if args.seeds != 1:
             raise UsageError("--trace: give it with --seeds 1 (one replayed seed)")
+        writable_file(args.trace, "--trace")
         sim = build(args.seed, args.plant)
         try:
             sim.run()
@@ -307,6 +310,7 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
     duration = _seconds_of_run(scenario.duration_s if args.duration is None else args.duration)
     trace_path = writable_file(args.trace or DEFAULT_TRACE, "--trace")
     check_floor(scenario)  # refused before it says what it will run
+    scenario.streamed(duration)  # so is a task stream too long for the tables
     tasks = read_tasks(args.tasks, timed=True) if args.tasks else None
     if tasks:
         check_timed_tasks(scenario, duration, tasks, args.tasks)
@@ -356,13 +360,13 @@ def output_dir(value: str, flag: str = "--out") -> Path:
     not after it, when the results would be lost."""
     path = Path(value)
     if path.exists() and not path.is_dir():
-        raise UsageError(f"{flag} {value}: not a directory")
+        raise UsageError(f"{flag}: {value}: not a directory")
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise UsageError(f"{flag} {value}: cannot make the directory: {exc.strerror}") from None
+        raise UsageError(f"{flag}: {value}: cannot make the directory: {exc.strerror}") from None
     if not os.access(path, os.W_OK | os.X_OK):
-        raise UsageError(f"{flag} {value}: not writable")
+        raise UsageError(f"{flag}: {value}: not writable")
     return path
 
 
@@ -434,7 +438,6 @@ def _read_scenario(path: str | None) -> tuple[Any, str]:
 
 
 def _faults_live(args: argparse.Namespace) -> int:
-    from pathlib import Path
 
     from swarm.live_campaign import DEFAULT_DURATION_S, DEFAULT_SEEDS, LiveOutcome, live_campaign
 
@@ -464,7 +467,7 @@ def _faults_live(args: argparse.Namespace) -> int:
         range(args.seed, args.seed + (DEFAULT_SEEDS if args.seeds is None else args.seeds)),
         robots=args.robots,
         duration_s=duration,
-        out=Path(args.out or "swarm-faults"),
+        out=output_dir(args.out or "swarm-faults"),
         replay=replay,
         progress=progress,
     )

@@ -342,11 +342,11 @@ REFUSALS = {
             "--out",
             "/etc/passwd",
         ],
-        "--out /etc/passwd: not a directory",
+        "--out: /etc/passwd: not a directory",
     ),
     "plot-out-below-a-file": (
         ["plot", str(REPO / "docs" / "data" / "scaling.csv"), "--out", "/etc/passwd/x"],
-        "--out /etc/passwd/x: cannot make the directory: Not a directory",
+        "--out: /etc/passwd/x: cannot make the directory: Not a directory",
     ),
     "run-trace-no-dir": (
         ["run", "--trace", "/nonexistent/t.jsonl"],
@@ -360,6 +360,23 @@ REFUSALS = {
     "run-sim-duration": (["run", "--sim", "--duration", "5"], SIM_ONLY.format("duration")),
     "run-sim-tasks": (["run", "--sim", "--tasks", "t.json"], SIM_ONLY.format("tasks")),
     "run-sim-trace": (["run", "--sim", "--trace", "/no/dir/t.jsonl"], SIM_ONLY.format("trace")),
+    "sim-trace-no-dir": (
+        [
+            "sim",
+            str(REPO / "experiments" / "scenarios" / "demo.toml"),
+            "--trace",
+            "/no/dir/t.jsonl",
+        ],
+        "--trace: /no/dir/t.jsonl: directory /no/dir does not exist",
+    ),
+    "faults-sim-trace-a-dir": (
+        ["faults", "--sim", "--seeds", "1", "--trace", str(REPO)],
+        f"--trace: {REPO}: is a directory",
+    ),
+    "faults-live-out-a-file": (
+        ["faults", "--live", "--out", str(REPO / "README.md")],
+        f"--out: {REPO / 'README.md'}: not a directory",
+    ),
     "run-tasks-missing": (
         ["run", "--tasks", "/nonexistent/tasks.json"],
         "/nonexistent/tasks.json: cannot read: No such file or directory",
