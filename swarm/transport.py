@@ -11,7 +11,10 @@ own retries cover it.  High-water marks bound the queues (``hwm`` frames).
 Outgoing frames pass through the same link models the simulator uses
 (``netsim.links.Link``, one per destination, seeded from the run seed and the
 robot id): a frame may be dropped (counted by reason), duplicated, delayed or
-reordered; delayed frames wait in a heap and leave when due.  Partitions are
+reordered; delayed frames wait in a heap and leave when due -- except a copy
+delayed by more than ``MAX_DELAY_S`` (a heavy-tailed delay model can draw
+infinity), counted ``dropped:never``: no run waits that long for it, and the
+heap would otherwise keep a frame of every such send until the robot stops.  Partitions are
 live state (``block``/``unblock``) set from the launcher's control commands.
 Time is ``time.monotonic()``; nothing here decodes frames -- ``swarm.wire``
 does, in the agent.
@@ -31,6 +34,8 @@ import zmq
 from consensus.errors import UsageError
 from netsim.links import Link, LinkModel
 
+MAX_DELAY_S = 86_400.0
+"""A copy delayed longer than a day is dropped (``dropped:never``), not kept."""
 POLL_LIMIT = 4096
 """Most frames read in one ``receive`` call, so one busy peer cannot starve the loop.
 Large, because a robot behind on its reading must reach the Raft messages queued
@@ -127,6 +132,9 @@ class Transport:
             self.counts[f"dropped:{reason}"] += 1
         for at, payload, duplicate, _ in copies:
             self.counts["duplicated"] += duplicate
+            if not at - now <= MAX_DELAY_S:  # also inf and nan
+                self.counts["dropped:never"] += 1
+                continue
             heapq.heappush(self.delayed, (at, self.seq, to, payload))
             self.seq += 1
 

@@ -140,3 +140,20 @@ def test_a_stop_ends_the_wait_for_a_far_start(monkeypatch):
     agent.epoch, agent.stop = time.time() + 3600.0, True
     agent.node = SimpleNamespace()  # no on_start: calling it would fail the test
     agent.loop()
+
+
+def test_a_copy_delayed_beyond_any_run_is_dropped_not_kept() -> None:
+    """A heavy-tailed delay (lognormal, mu = 1000) draws an infinite arrival: the
+    transport counts it ``dropped:never`` and keeps nothing, where its heap used to
+    hold one frame per send until the robot stopped."""
+    from netsim.links import LinkModel
+    from swarm.transport import Transport as Real
+
+    model = LinkModel.from_config({"latency_ms": {"dist": "lognormal", "mu": 1000.0, "sigma": 0.5}})
+    transport = Real("r0", "tcp://127.0.0.1:0", {"r1": "tcp://127.0.0.1:1"}, model, seed=1)
+    try:
+        transport.send_all([("r1", b"frame")] * 3)
+        assert transport.counts["dropped:never"] == 3
+        assert transport.delayed == [] and transport.next_due() is None
+    finally:
+        transport.close()
