@@ -14,7 +14,25 @@ from experiments.fleets import SKILLS, generated_fleet
 from netsim.topology import build_graph
 
 KINDS = ("full", "line", "ring", "grid", "range", "edges")
-__all__ = ["KINDS", "SKILLS", "random_fleet", "random_graph"]
+__all__ = ["KINDS", "SKILLS", "TWO_ROBOTS", "random_fleet", "random_graph"]
+
+TWO_ROBOTS = """
+[[robots]]
+id = "r0"
+position = [5.0, 5.0]
+speed = 1.0
+skills = ["pick"]
+[[robots]]
+id = "r1"
+position = [8.0, 5.0]
+speed = 1.0
+skills = ["pick"]
+[[tasks]]
+id = "t0"
+position = [10.0, 10.0]
+skill = "pick"
+"""
+"""The smallest scenario the loader takes: two pickers and one task (TOML)."""
 
 
 def random_fleet(seed: int, n_robots: int, n_tasks: int, *, tight: bool = True) -> Fleet:

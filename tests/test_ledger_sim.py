@@ -28,6 +28,7 @@ from swarm.agent import REPAIR_FANOUT
 from swarm.campaign import campaign, run_seed
 from swarm.scenario import load
 from swarm.simulate import simulator
+from tests.fleets import TWO_ROBOTS
 
 RAFT_BUG_BUDGET = {"commit_without_quorum": 12, "skip_vote_term_check": 38}
 """Each planted Raft bug is caught by the campaign within this many seeds (0, 1, ...).
@@ -248,24 +249,6 @@ def test_swarm_sim_ledger_reports_claims_commits_rejections_reassignments(capsys
         assert isinstance(ledger[key], int), key
     assert ledger["claims_accepted"] >= ledger["completions"] > 0
     assert ledger["checked"] is True and ledger["tasks_done"] == ledger["completions"]
-
-
-TWO_ROBOTS = """
-[[robots]]
-id = "r0"
-position = [5.0, 5.0]
-speed = 1.0
-skills = ["pick"]
-[[robots]]
-id = "r1"
-position = [8.0, 5.0]
-speed = 1.0
-skills = ["pick"]
-[[tasks]]
-id = "t0"
-position = [10.0, 10.0]
-skill = "pick"
-"""
 
 
 def test_swarm_sim_ledger_with_every_robot_down_reports_no_replica(tmp_path, capsys):

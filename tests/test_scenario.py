@@ -36,6 +36,7 @@ from swarm.scenario import (
     loads,
     stream_id,
 )
+from tests.fleets import TWO_ROBOTS
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((REPO / "experiments" / "scenarios").glob("*.toml"))
@@ -1097,28 +1098,11 @@ def test_the_poisson_stream_copies_listed_kinds_at_exponential_gaps() -> None:
     assert still.streamed() is still
 
 
-STREAM_CLASH = """
-[scenario]
-task_rate_per_s = 0.3
-[[robots]]
-id = "r0"
-position = [5.0, 5.0]
-speed = 1.0
-skills = ["pick"]
-[[robots]]
-id = "r1"
-position = [8.0, 5.0]
-speed = 1.0
-skills = ["pick"]
-[[tasks]]
-id = "t0"
-position = [10.0, 10.0]
-skill = "pick"
-[[tasks]]
-id = "s001"
-position = [12.0, 10.0]
-skill = "pick"
-"""
+STREAM_CLASH = (
+    "[scenario]\ntask_rate_per_s = 0.3\n"
+    + TWO_ROBOTS
+    + '[[tasks]]\nid = "s001"\nposition = [12.0, 10.0]\nskill = "pick"\n'
+)
 
 
 @pytest.mark.parametrize("until", [[], ["--until", "2"]], ids=["horizon", "until-2"])
