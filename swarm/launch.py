@@ -288,9 +288,7 @@ def check_timed_tasks(
     with tempfile.TemporaryDirectory(prefix="swarm-tasks-check-") as scratch:
         tasks = TaskSource(Path(scratch), scenario, max(DEFAULT_SLOTS, len(entries)))
         for n, entry in enumerate(entries):
-            task = tasks._check(_untimed(entry), f"{source}: tasks[{n}]", _arrival(entry))
-            tasks.taken.add(task.id)  # a later entry with this id is refused, as at submit
-            tasks.accepted.append(task)
+            tasks.take(_untimed(entry), f"{source}: tasks[{n}]", _arrival(entry))
 
 
 def _wait_all(procs: Sequence[subprocess.Popen[bytes]], deadline: float) -> None:

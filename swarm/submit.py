@@ -102,17 +102,22 @@ class TaskSource:
             try:
                 if self.closed:
                     raise UsageError(f"tasks[{n}]: {self.closed}")
-                task = self._check(entry, f"tasks[{n}]", now_s)
+                batch.append(self.take(entry, f"tasks[{n}]", now_s))
             except UsageError as exc:
                 tid = entry.get("id") if isinstance(entry, dict) else None
                 refused.append({"index": n, "id": tid, "reason": str(exc)})
-                continue
-            self.taken.add(task.id)
-            self.accepted.append(task)
-            batch.append(task)
         if batch:
             self._write(batch)
         return {"ok": True, "accepted": [t.id for t in batch], "refused": refused}
+
+    def take(self, entry: Any, where: str, now_s: float) -> Task:
+        """``entry`` as a task of this swarm, or UsageError naming ``where`` and why: its
+        fields, a free id, a capable robot, a point of the floor, a free slot.  Taken,
+        the id and a slot are used (a later entry with the id is refused)."""
+        task = self._check(entry, where, now_s)
+        self.taken.add(task.id)
+        self.accepted.append(task)
+        return task
 
     def _check(self, entry: Any, where: str, now_s: float) -> Task:
         if not isinstance(entry, dict):
