@@ -90,6 +90,9 @@ from swarm import schema as s
 
 STREAM_SALT = 0x5EED
 """Keeps the stream's draws apart from anything else seeded by the scenario seed."""
+MAX_VALUE = 1e9
+"""Largest task ``value``: a fleet's score is a sum of values, and two of 1e308
+summed to inf (``"score": Infinity`` in the JSON summaries)."""
 MAX_STREAM_TASKS = 500
 """Most tasks a stream may be expected to hold (rate x horizon; module doc)."""
 STREAM_ID = re.compile(r"s[0-9]+")
@@ -363,7 +366,9 @@ def _task(t: Mapping[str, Any], where: str) -> Task:
         id=s.string(t, "id", where),
         position=s.point(t, "position", where),
         skill=s.string(t, "skill", where),
-        value=s.number(t, "value", where, PRIORITY_VALUE * priority, positive=True),
+        value=s.number(
+            t, "value", where, PRIORITY_VALUE * priority, positive=True, maximum=MAX_VALUE
+        ),
         discount=s.number(t, "discount", where, 0.0, minimum=0.0),
         earliest=earliest,
         latest=latest,

@@ -18,6 +18,9 @@ from typing import Any
 from consensus.errors import UsageError
 
 MISSING: Any = object()
+MAX_COORD_M = 1e6
+"""Largest |x| or |y| of a point, in metres: beyond any floor, and far enough from
+the floats' limits that distances, travel times and scores stay finite."""
 
 
 def read_toml(path: str | Path, error: type[UsageError] = UsageError) -> dict[str, Any]:
@@ -153,6 +156,7 @@ def point(
     value = t.get(key, default)
     if not _is_point(value):
         raise fail(where, key, "a point [x, y] of two numbers", _raw(t, key))
+    _near(value, where, key)
     return (float(value[0]), float(value[1]))
 
 
@@ -162,6 +166,8 @@ def points(
     value = t.get(key, default)
     if not isinstance(value, list) or not all(_is_point(v) for v in value):
         raise fail(where, key, "an array of points [x, y]", _raw(t, key))
+    for n, v in enumerate(value):
+        _near(v, where, f"{key}[{n}]")
     return [(float(v[0]), float(v[1])) for v in value]
 
 
@@ -174,6 +180,8 @@ def polygons(t: Mapping[str, Any], key: str, where: str) -> list[tuple[tuple[flo
     for n, poly in enumerate(value):
         if not isinstance(poly, list) or len(poly) < 3 or not all(map(_is_point, poly)):
             raise fail(where, f"{key}[{n}]", "an array of points [x, y]", poly)
+        for v in poly:
+            _near(v, where, f"{key}[{n}]")
         out.append(tuple((float(x), float(y)) for x, y in poly))
     return out
 
@@ -198,6 +206,12 @@ def _is_point(value: Any) -> bool:
     )
 
 
+def _near(point: list[Any], where: str, key: str) -> None:
+    """Refuse a point farther than ``MAX_COORD_M`` from the origin on either axis."""
+    if max(abs(point[0]), abs(point[1])) > MAX_COORD_M:
+        raise fail(where, key, f"a point [x, y] within {MAX_COORD_M:g} m on each axis", point)
+
+
 def _raw(t: Mapping[str, Any], key: str) -> Any:
     return t.get(key, MISSING)
 
@@ -214,5 +228,5 @@ def _bounds(minimum: float | None, maximum: float | None) -> str:
 
 def _number_words(positive: bool, minimum: float | None, maximum: float | None) -> str:
     if positive:
-        return "a positive number"
+        return "a positive number" + _bounds(None, maximum)
     return "a number" + _bounds(minimum, maximum)

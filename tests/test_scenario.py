@@ -339,6 +339,17 @@ BAD = [
         id="position-nan",
     ),
     pytest.param(
+        doc([robot(0, position="[1e308, 0.0]")]),
+        "robots[0].position: expected a point [x, y] within 1e+06 m on each axis, "
+        "got [1e+308, 0.0]",
+        id="position-beyond-any-floor",
+    ),
+    pytest.param(
+        doc(tasks=[task(0, value="1e308")]),
+        "tasks[0].value: expected a positive number <= 1e+09, got 1e+308",
+        id="value-beyond-a-sum",
+    ),
+    pytest.param(
         doc([robot(0, position="[true, 0.0]")]),
         "robots[0].position: expected a point [x, y] of two numbers, got [true, 0.0]",
         id="position-bool",
@@ -442,12 +453,12 @@ BAD = [
     ),
     pytest.param(
         doc(tasks=[task(0, value="0")]),
-        "tasks[0].value: expected a positive number, got 0",
+        "tasks[0].value: expected a positive number <= 1e+09, got 0",
         id="value-zero",
     ),
     pytest.param(
         doc(tasks=[task(0, value='"high"')]),
-        'tasks[0].value: expected a positive number, got "high"',
+        'tasks[0].value: expected a positive number <= 1e+09, got "high"',
         id="value-str",
     ),
     pytest.param(
