@@ -438,7 +438,6 @@ def _read_scenario(path: str | None) -> tuple[Any, str]:
 
 
 def _faults_live(args: argparse.Namespace) -> int:
-
     from swarm.live_campaign import DEFAULT_DURATION_S, DEFAULT_SEEDS, LiveOutcome, live_campaign
 
     _only_with(args, ("plant", "workers", "trace"), "--sim")

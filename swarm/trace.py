@@ -23,6 +23,7 @@ from typing import Any
 
 from consensus.errors import UsageError
 from netsim.invariants import ENDS, STOPS, ExecutionChecker
+from swarm.schema import shown
 
 
 def read(path: str | Path, *, complete_lines_only: bool = False) -> list[dict[str, Any]]:
@@ -108,7 +109,8 @@ _MISSING = object()
 
 
 def _shown(value: Any) -> str:
-    text = json.dumps(value)
+    """``schema.shown``, cut to 60 characters: a trace line may hold a long value."""
+    text = shown(value)
     return text if len(text) <= 60 else text[:57] + "..."
 
 
