@@ -665,10 +665,12 @@ def first_instant(phase: float, period: float, at: float) -> int | None:
     step is at least that spacing's worth of instants (a time that far out is past any
     horizon anyway; ordinary times step by one, exactly as before)."""
     quotient = (at - phase) / period
-    step = max(1, math.ceil(math.ulp(at) / period))
-    if not math.isfinite(quotient + step):
+    if not math.isfinite(quotient):
         return None
     n = math.ceil(quotient)
+    if phase + n * period >= at:
+        return n  # the usual case, once per buffered copy: no step to work out
+    step = max(1, math.ceil(math.ulp(at) / period))
     while phase + n * period < at:
         n += step
     return n
