@@ -60,7 +60,8 @@ slots): a table costs about 10 bytes a column on the wire and is gossiped on
 every change, Table 1 runs over every column of every table received, the
 fleet's task-to-task arrays grow with the square of the width, and a live
 agent computes the catalogue's roadmap distances before it starts (measured
-on the default floor: about 5 s at 500 tasks, a minute at 1,000).  500 is
+on the default floor: about 1.5 s at 500 tasks, 5 s at 1,000 -- the visibility
+checks, ``swarm.world.Roadmap.distances``).  500 is
 twenty times the default run's catalogue; ``1e7`` per second used to draw
 five million tasks for half a second, and hang.
 """

@@ -23,7 +23,7 @@ Layers, slowest first:
    sees; one in the margin band (legal but nearer than ``clearance``) first
    steps straight out of the band.  Query points are terminals (no path runs
    through another one), so ``go_to`` (Dijkstra) and ``roadmap_distances``
-   (Floyd-Warshall, for ``consensus.fleet.Fleet``) agree: bids use the travel
+   (a min-plus product over the corners, for ``consensus.fleet.Fleet``) agree: bids use the travel
    model the robots drive.  A clear straight line is its own shortest path;
    unreachable pairs (a task on a rack, a walled-off room) are ``inf``.
 2. Avoidance, every ``floor(1 / (dt * avoidance_hz))`` steps (20 Hz by default,
@@ -102,6 +102,10 @@ class Roadmap:
         for a, b in combinations(list(self.graph.nodes), 2):
             if self.visible(a, b):
                 self.graph.add_edge(a, b, weight=math.dist(a, b))
+        self.corner_lengths = np.asarray(
+            nx.floyd_warshall_numpy(self.graph, list(self.graph.nodes)), dtype=float
+        ).reshape(len(self.graph), len(self.graph))
+        """Shortest lengths between corners (all pairs, ``inf`` if apart; 0 on the diagonal)."""
 
     def check(self, value: Any, what: str) -> Point:
         """``value`` as a point where a robot may stand, else UsageError naming ``what``."""
@@ -146,14 +150,41 @@ class Roadmap:
         return [p for p in [a, *nodes[1:-1], b] if p not in (start, goal)] + [goal]
 
     def distances(self, sources: Sequence[Point], targets: Sequence[Point]) -> FloatArray:
-        """Shortest roadmap lengths in metres, ``inf`` where there is no path."""
-        g = self._graph(sources, targets)
-        nodes = list(g.nodes)
-        full = nx.floyd_warshall_numpy(g, nodes)
-        index = {p: i for i, p in enumerate(nodes)}
-        rows = [index[f"s{i}"] for i in range(len(sources))]
-        cols = [index[f"t{j}"] for j in range(len(targets))]
-        return np.asarray(full[np.ix_(rows, cols)], dtype=float)
+        """Shortest roadmap lengths in metres, ``inf`` where there is no path.
+
+        The graph of ``_graph`` without building it: query points are terminals, so a
+        path from source ``s`` to target ``t`` is the straight leg between their
+        anchors when that is clear, or ``s`` to a corner it sees, on between corners
+        (``corner_lengths``, all pairs), and from a corner ``t``'s anchor sees to ``t``.
+        So the lengths are a min-plus product, ``(S x C) (C x C) (C x T)`` with
+        ``C`` corners, against the direct legs: ``O(S T C)`` rather than
+        Floyd-Warshall's ``O((S + T + C)^3)`` over the whole graph, which took about
+        a minute for the 1,000 x 1,000 task-to-task lengths of a large catalogue."""
+        corners = list(self.graph.nodes)
+        starts = [self._anchor(p) for p in sources]
+        ends = [self._anchor(q) for q in targets]
+        leave = np.array([[self._leg(a, off, c, 0.0) for c in corners] for a, off in starts])
+        arrive = np.array([[self._leg(c, 0.0, *end) for end in ends] for c in corners])
+        lengths = np.array(
+            [
+                [
+                    0.0 if a is not None and p == q else self._leg(a, off, *end)
+                    for q, end in zip(targets, ends)
+                ]
+                for p, (a, off) in zip(sources, starts)
+            ]
+        ).reshape(len(sources), len(targets))
+        if corners and sources and targets:
+            via = np.min(leave[:, :, None] + self.corner_lengths[None, :, :], axis=1)
+            for k in range(len(corners)):
+                np.minimum(lengths, via[:, k, None] + arrive[None, k, :], out=lengths)
+        return lengths
+
+    def _leg(self, a: Point | None, before: float, b: Point | None, after: float) -> float:
+        """``before`` + the straight leg ``a`` -> ``b`` + ``after`` if the leg is clear."""
+        if a is None or b is None or not self.visible(a, b):
+            return math.inf
+        return before + math.dist(a, b) + after
 
     def _graph(self, sources: Sequence[Point], targets: Sequence[Point]) -> nx.DiGraph:
         """Corners both ways; sources ``s<i>`` only leave, targets ``t<j>`` only end paths."""

@@ -12,6 +12,7 @@ import json
 import math
 import time
 
+import networkx as nx
 import numpy as np
 import pytest
 from matplotlib.path import Path
@@ -259,6 +260,38 @@ def test_roadmap_distance_never_beats_the_straight_line_and_matches_planned_path
     for a, b in itertools.product(range(5), range(25)):
         length = _length(points[a], floor.roadmap.path(points[a], points[b]))
         assert length == pytest.approx(rt[a, b])
+
+
+def _whole_graph_lengths(roadmap: Roadmap, sources, targets) -> np.ndarray:
+    """The oracle: Floyd-Warshall over the whole query graph (``Roadmap._graph``)."""
+    g = roadmap._graph(sources, targets)
+    nodes = list(g.nodes)
+    full = nx.floyd_warshall_numpy(g, nodes)
+    index = {p: i for i, p in enumerate(nodes)}
+    rows = [index[f"s{i}"] for i in range(len(sources))]
+    cols = [index[f"t{j}"] for j in range(len(targets))]
+    return np.asarray(full[np.ix_(rows, cols)], dtype=float)
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize(
+    "obstacles", [(), (BOX,), (U_SHAPE,), (WALL,), (BOX, ((14.0, 1.0), (15.0, 1.0), (15.0, 9.0)))]
+)
+def test_roadmap_distances_equal_floyd_warshall_over_the_whole_graph(obstacles, seed):
+    """Any points -- off the floor, inside an obstacle, in its margin band, repeated --
+    get the lengths of the explicit graph's all-pairs shortest paths, and the same
+    unreachable pairs; only the order of the float additions may differ."""
+    roadmap = Roadmap(world(*obstacles))
+    rng = np.random.default_rng(seed)
+    points = [(float(x), float(y)) for x, y in rng.uniform((-1.0, -1.0), (21.0, 11.0), (30, 2))]
+    points += [points[3], (8.0 - R / 2, 5.0), (10.0, 5.0)]  # repeated, margin band, inside
+    sources = points[:12] + points[-3:]
+    got, want = roadmap.distances(sources, points), _whole_graph_lengths(roadmap, sources, points)
+    assert got.shape == want.shape == (15, 33)
+    assert np.array_equal(np.isinf(got), np.isinf(want))
+    reachable = ~np.isinf(want)
+    assert np.allclose(got[reachable], want[reachable], rtol=1e-12, atol=1e-12)
+    assert reachable.sum() >= 100  # not vacuous: most pairs have a path
 
 
 def _length(start, waypoints) -> float:
