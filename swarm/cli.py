@@ -28,6 +28,12 @@ EXIT_INTERRUPTED = 130
 DEFAULT_TRACE = "swarm-trace.jsonl"
 """Where ``swarm run`` writes its merged trace unless ``--trace`` says."""
 LIVE_ONLY = ("duration", "trace", "tasks")
+DESCRIPTION = (
+    "Decentralised task allocation for robot fleets: CBBA bundles, a Raft ledger of "
+    "claims, a network emulator and a live swarm of robot processes.  "
+    "`swarm run` starts the embedded warehouse."
+)
+"""What ``swarm --help`` says above the subcommands."""
 """``swarm run`` flags only a live run uses: ``--sim`` allocates once, in-process."""
 
 
@@ -45,7 +51,7 @@ def _parser() -> argparse.ArgumentParser:
     from experiments.allocate import ALGORITHMS
     from experiments.flags import seconds
 
-    parser = argparse.ArgumentParser(prog="swarm", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="swarm", description=DESCRIPTION)
     sub = parser.add_subparsers(dest="command", required=True)
     alloc = sub.add_parser("allocate", help="allocate a scenario's tasks once")
     alloc.add_argument("scenario")

@@ -576,3 +576,19 @@ def test_run_tasks_are_checked_before_anything_starts_naming_the_files_index(
     code, out, err = run(capsys, "run", "--duration", "8", "--tasks", str(path))
     assert (code, out) == (2, "")
     assert err.startswith(f"swarm: {path}: {tail}") and err.count("\n") == 1, err
+
+
+SUBCOMMANDS = (
+    "allocate sim faults run agent status net kill pause resume estop submit experiment plot "
+    "check".split()
+)
+
+
+@pytest.mark.parametrize("argv", [[], *([name] for name in SUBCOMMANDS)])
+def test_help_is_plain_text_for_every_subcommand(capsys, argv):
+    """``--help`` is read in a terminal: no reStructuredText markup from docstrings."""
+    with pytest.raises(SystemExit) as stop:
+        main([*argv, "--help"])
+    out = capsys.readouterr().out
+    assert stop.value.code == 0 and out.startswith("usage: swarm")
+    assert "``" not in out, out
