@@ -7,8 +7,18 @@ reordering) and a random fault schedule (crash/restart, partitions of every
 shape and one-way, pause/resume, clock skew, loss bursts, flaps) lifted by
 20 s, runs 30 virtual seconds of CBBA + Raft + ledger with every safety
 checker on after every event (``netsim.invariants``), and reports the
-violations.  A failure names its seed and the command that replays it.
-``--plant BUG`` turns on one planted bug to show the checkers catch it.
+violations.  A failure names its seed and the command that replays it
+(``--seed N --seeds 1``; ``--seed N`` alone also replays one seed), and counts the
+tasks completed before the violation stopped it.
+
+``--plant BUG`` turns on one planted bug to show the checkers catch it.  The
+Raft bugs are caught within a few dozen seeds (``tests/test_ledger_sim.py``,
+``RAFT_BUG_BUDGET``).  The ledger's are seldom reached from the whole system,
+because robots claim only tasks their replica shows open and the leader expires
+a lease only well after it ran out: ``claim_without_open_check`` was caught in 2
+of seeds 0-199 (first: 113) and ``expire_without_drift_margin`` in none of them.
+``tests/test_ledger_properties.py`` shows both caught by driving the ledger
+directly.
 
 Seeds run in worker processes (``--workers``, default: the machine's cores);
 each seed is a pure function of its number.
@@ -18,6 +28,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from typing import Any
@@ -98,10 +109,13 @@ def run_seed(seed: int, plant: str | None = None) -> Outcome:
     sim = build(seed, plant)
     try:
         result: SimResult = sim.run()
-    except Violation as exc:
-        return Outcome(seed, exc.prop, exc.detail, sim.handled, 0)
-    done = sum(1 for e in result.trace if e["event"] == "task_completed")
-    return Outcome(seed, None, None, result.events, done)
+    except Violation as exc:  # the run stops at the violation: count what it did so far
+        return Outcome(seed, exc.prop, exc.detail, sim.handled, _completed(sim.trace))
+    return Outcome(seed, None, None, result.events, _completed(result.trace))
+
+
+def _completed(trace: Sequence[Mapping[str, Any]]) -> int:
+    return sum(1 for e in trace if e["event"] == "task_completed")
 
 
 def _run_one(args: tuple[int, str | None]) -> Outcome:
@@ -130,7 +144,7 @@ def campaign(seeds: range, plant: str | None, workers: int | None) -> dict[str, 
                 "seed": o.seed,
                 "property": o.violation,
                 "detail": o.detail,
-                "replay": f"swarm faults --sim --seed {o.seed}"
+                "replay": f"swarm faults --sim --seed {o.seed} --seeds 1"
                 + (f" --plant {plant}" if plant else ""),
             }
             for o in failures

@@ -72,9 +72,14 @@ def _parser() -> argparse.ArgumentParser:
     where.add_argument("--sim", action="store_true", help="in the simulator")
     where.add_argument("--live", action="store_true", help="between real robot processes")
     faults.add_argument(
-        "--seeds", type=int, default=None, help="how many seeds from --seed (100 sim, 3 live)"
+        "--seeds",
+        type=int,
+        default=None,
+        help="how many seeds from --seed (100 sim, 3 live; 1 when --seed is given)",
     )
-    faults.add_argument("--seed", type=int, default=0, help="first seed (alone: replay it)")
+    faults.add_argument(
+        "--seed", type=int, default=None, help="first seed (default 0; alone: replay it)"
+    )
     faults.add_argument("--plant", default=None, help="sim, test only: turn on a planted bug")
     faults.add_argument("--workers", type=int, default=None, help="sim: worker processes")
     faults.add_argument("--trace", default=None, help="sim, with one seed: write its trace")
@@ -160,8 +165,11 @@ def _faults(args: argparse.Namespace) -> int:
 
     if args.seeds is not None and args.seeds < 1:
         raise UsageError(f"--seeds: expected a positive count, got {args.seeds}")
-    if args.seed < 0:
+    if args.seed is not None and args.seed < 0:
         raise UsageError(f"--seed: expected a whole number >= 0, got {args.seed}")
+    if args.seed is not None and args.seeds is None:
+        args.seeds = 1  # a seed named alone is a replay of that seed
+    args.seed = 0 if args.seed is None else args.seed
     if args.live:
         return _faults_live(args)
     _only_with(args, ("scenario", "robots", "duration", "out"), "--live")
@@ -189,7 +197,7 @@ def _faults(args: argparse.Namespace) -> int:
         )
         for failure in report["failures"][:20]:
             print(f"  seed {failure['seed']}: {failure['property']}: {failure['detail']}")
-            print(f"    replay: {failure['replay']} --seeds 1 --trace seed{failure['seed']}.jsonl")
+            print(f"    replay: {failure['replay']} --trace seed{failure['seed']}.jsonl")
     return 1 if report["violations"] else 0
 
 

@@ -25,7 +25,8 @@ from netsim.invariants import ExecutionChecker, Violation
 from netsim.sim import SimConfig, Simulator
 from swarm import wire
 from swarm.agent import REPAIR_FANOUT
-from swarm.campaign import campaign, run_seed
+from swarm.campaign import build, campaign, run_seed
+from swarm.cli import main
 from swarm.scenario import load
 from swarm.simulate import simulator
 from tests.fleets import TWO_ROBOTS
@@ -150,11 +151,33 @@ def test_a_thousand_random_fault_schedules_without_a_violation():
     assert done.returncode == 0
 
 
-def test_campaign_report_names_seeds_and_replay():
-    report = campaign(range(0, 3), "skip_vote_term_check", workers=1)
-    assert report["seeds"] == 3 and report["plant"] == "skip_vote_term_check"
-    for failure in report["failures"]:
-        assert failure["replay"].startswith(f"swarm faults --sim --seed {failure['seed']}")
+def test_a_failing_seeds_replay_command_reruns_that_seed_alone(capsys):
+    """The campaign's ``replay`` for a failure is a command line that reruns exactly
+    that seed (one seed, the same violation), and the failing seed still counts the
+    tasks it completed before the violation stopped it."""
+    bug = "commit_without_quorum"
+    report = campaign(range(RAFT_BUG_BUDGET[bug]), bug, workers=1)
+    assert report["seeds"] == RAFT_BUG_BUDGET[bug] and report["plant"] == bug
+    failure = report["failures"][0]
+    argv = failure["replay"].split()
+    assert argv[:2] == ["swarm", "faults"] and "--trace" not in argv
+    assert main([*argv[1:], "--json"]) == 1
+    replayed = json.loads(capsys.readouterr().out)
+    assert (replayed["seeds"], replayed["first_seed"]) == (1, failure["seed"])
+    assert replayed["failures"][0]["property"] == failure["property"]
+    assert replayed["failures"][0]["detail"] == failure["detail"]
+    outcome = run_seed(failure["seed"], bug)
+    sim = build(failure["seed"], bug)
+    with pytest.raises(Violation):
+        sim.run()
+    completed = sum(e["event"] == "task_completed" for e in sim.trace)
+    assert outcome.done == completed and replayed["tasks_completed"] == completed
+
+
+def test_a_seed_given_alone_is_one_seed(capsys):
+    assert main(["faults", "--sim", "--seed", "5", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert (report["seeds"], report["first_seed"]) == (1, 5)
 
 
 def test_a_robot_paused_past_its_lease_is_fenced_and_its_task_reassigned():
