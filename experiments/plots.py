@@ -22,7 +22,8 @@ in the file (``full`` if present), the fault schedule ``none`` if present.
 Live rows (``mode`` = live) measure time in wall-clock seconds since the
 run's epoch; the labels say so.  Seeds are aggregated: the mean, with a 95 %
 confidence interval from Student's t (no bar for a single seed).  Convergence plots use
-converged runs only, and the legend says how many runs did not converge.
+converged runs only, and the legend says how many runs did not converge (a line
+none of whose runs converged is in the legend, with no points).
 """
 
 from __future__ import annotations
@@ -243,10 +244,12 @@ def _line_figure(figure: Figure, rows: Sequence[Row], out: Path) -> Path | None:
         failed = sum(1 for r in line if not r["converged"]) if figure.converged_only else 0
         use = [r for r in line if r["converged"]] if figure.converged_only else line
         points = _aggregate(use, figure.x, figure.y)
+        note = f" ({failed} of {len(line)} runs not converged)" if failed else ""
         if not points:
+            if failed:  # nothing to plot, but the legend still says why
+                ax.errorbar([], [], yerr=[], marker="o", capsize=3, label=label + note)
             continue
         xs, means, cis = zip(*points)
-        note = f" ({failed} of {len(line)} runs not converged)" if failed else ""
         ax.errorbar(xs, means, yerr=cis, marker="o", capsize=3, label=label + note)
         drawn = True
     if not drawn:

@@ -34,7 +34,7 @@ import pytest
 
 from consensus.errors import UsageError
 from consensus.fleet import Fleet, Robot, Task
-from experiments import baselines
+from experiments import baselines, plots
 from experiments.central import central_agrees, central_cores, star_graph, with_central
 from experiments.commentary import scaling_commentary, verdict
 from experiments.execution import Watcher
@@ -390,6 +390,35 @@ def test_plot_writes_png_files(tiny, tmp_path, capsys):
     for path in written:
         assert path.read_bytes()[:8] == PNG and path.stat().st_size > 1000
     assert "skipped score_ratio_vs_latency.png" in capsys.readouterr().out
+
+
+def test_plot_legend_keeps_an_algorithm_none_of_whose_runs_converged(tiny, tmp_path, monkeypatch):
+    """Every sga run unconverged: sga had no points in convergence_vs_loss.png and was
+    dropped from its legend, with no word of its runs that did not converge."""
+    _, _, summary = tiny
+    table = rows(Path(summary["csv"]))
+    for r in table:
+        if r["algorithm"] == "sga":
+            r["converged"] = "False"
+    path = tmp_path / "unconverged.csv"
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        writer = csv.DictWriter(f, fieldnames=list(table[0]))
+        writer.writeheader()
+        writer.writerows(table)
+    legends = {}
+    save = plots._save
+
+    def keep_legend(fig, out):
+        legend = fig.axes[-1].get_legend()
+        legends[out.name] = [t.get_text() for t in legend.get_texts()] if legend else []
+        return save(fig, out)
+
+    monkeypatch.setattr(plots, "_save", keep_legend)
+    plot_results(path, tmp_path)
+    entries = legends["convergence_vs_loss.png"]
+    assert "sga (2 of 2 runs not converged)" in entries, entries
+    assert any(e.startswith("cbba") for e in entries), entries
+    assert "sga" in legends["score_ratio_vs_loss.png"], "unconverged runs still have scores"
 
 
 def test_plot_refuses_a_file_that_is_not_results(tmp_path):
