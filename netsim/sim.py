@@ -67,7 +67,13 @@ waits on a time the run never reaches (skipping it changes no event's order);
 ``duplicated`` counts extra copies, ``corrupted`` damaged copies (rejected by
 the codec's checksum and counted as dropped "malformed").  The trace is a
 list of JSON-able events (DESIGN §5) and ``trace_digest`` a SHA-256 over their
-canonical JSON lines: same inputs and seed, same digest.
+canonical JSON lines: same inputs and seed, same digest.  The run's trace ends
+with each running ledger replica's ``applied_log`` (``applied_logs``: what
+``swarm check`` compares, as for a live run) and one ``sim_ended`` event holding
+the outcome -- ``converged``, ``converged_at_s``, ``assignment``, ``messages``,
+``bytes`` -- so a run whose other events are few (CBBA alone on a lossless
+network records little more than its tasks) still has a trace, and a digest,
+that tells it from a run that went otherwise.
 
 Cost: the loop dispatches through a dict of bound handlers; every frame is
 encoded once per send and decoded once per distinct byte string (a broadcast
@@ -621,6 +627,16 @@ class Simulator:
         quiet_for = self.config.cbba.failure_timeout_s + 2 * self.config.cbba.rebroadcast_s
         settled = self.config.until - self.last_change >= quiet_for
         converged = settled and self._live_agree(live)
+        self.trace.extend(self.applied_logs())
+        self._record(
+            None,
+            "sim_ended",
+            converged=converged,
+            converged_at_s=self.last_change if converged else None,
+            assignment=allocation.assignment,
+            messages=self.traffic.as_dict(),
+            bytes=self.traffic.bytes,
+        )
         lines = [json.dumps(e, sort_keys=True) for e in self.trace]
         digest = hashlib.sha256("\n".join(lines).encode()).hexdigest()
         return SimResult(
@@ -633,6 +649,23 @@ class Simulator:
             digest,
             self.handled,
         )
+
+    def applied_logs(self) -> list[dict[str, Any]]:
+        """Each running ledger replica's applied log, ``[[index, term], ...]``, as the
+        ``applied_log`` event a live agent writes when it stops: what ``swarm check``
+        compares for the applied-prefix rule.  A replica that crashed took its log
+        with it (a killed agent writes none); a restarted one lists what it applied
+        since."""
+        return [
+            {
+                "t": round(self.now, 9),
+                "robot": self.fleet.robots[r].id,
+                "event": "applied_log",
+                "entries": [[e.index, e.term] for e in core.applied],
+            }
+            for r, core in enumerate(self.robots)
+            if isinstance(core, RobotNode)
+        ]
 
     def _live_agree(self, live: Sequence[int]) -> bool:
         """Do live robots that can reach each other (now) hold one winners table?"""

@@ -180,9 +180,9 @@ def _faults(args: argparse.Namespace) -> int:
         writable_file(args.trace, "--trace")
         sim = build(args.seed, args.plant)
         try:
-            sim.run()
-        except Violation:
-            pass  # the campaign below reports it; the trace up to it is what matters
+            sim.run()  # the trace ends with the replicas' applied logs
+        except Violation:  # the campaign below reports it; the trace up to it matters,
+            sim.trace.extend(sim.applied_logs())  # with the logs as they stood then
         write_trace(sim.trace, args.trace)
         print(f"trace of seed {args.seed}: {args.trace} ({len(sim.trace)} events)")
     report = campaign(range(args.seed, args.seed + args.seeds), args.plant, args.workers)

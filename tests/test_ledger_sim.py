@@ -31,6 +31,7 @@ from swarm.scenario import load
 from swarm.simulate import simulator
 from tests.fleets import TWO_ROBOTS
 
+LOSSY = "experiments/scenarios/lossy-partition.toml"
 RAFT_BUG_BUDGET = {"commit_without_quorum": 12, "skip_vote_term_check": 38}
 """Each planted Raft bug is caught by the campaign within this many seeds (0, 1, ...).
 Measured over seeds 0-59: commit_without_quorum in 14 (first: seed 2), as state
@@ -172,6 +173,35 @@ def test_a_failing_seeds_replay_command_reruns_that_seed_alone(capsys):
         sim.run()
     completed = sum(e["event"] == "task_completed" for e in sim.trace)
     assert outcome.done == completed and replayed["tasks_completed"] == completed
+
+
+def test_a_failing_seeds_trace_fails_swarm_check_and_a_clean_ones_passes(tmp_path, capsys):
+    """``swarm faults --trace`` ends the trace with every running replica's applied
+    log, as a live run's agents do, so ``swarm check`` sees what the campaign saw: a
+    commit without a quorum leaves replicas whose applied logs diverge."""
+    bug = "commit_without_quorum"
+    seed = next(s for s in range(RAFT_BUG_BUDGET[bug]) if run_seed(s, bug).violation)
+    traces = {}
+    for name, plant in (("buggy", ["--plant", bug]), ("clean", [])):
+        traces[name] = tmp_path / f"{name}.jsonl"
+        argv = ["faults", "--sim", "--seed", str(seed), *plant, "--trace", str(traces[name])]
+        assert main(argv) == (1 if plant else 0)
+        events = [json.loads(line) for line in traces[name].read_text().splitlines()]
+        assert sum(e["event"] == "applied_log" for e in events) >= 3  # a quorum's at least
+    capsys.readouterr()
+    assert main(["check", str(traces["buggy"])]) == 1
+    assert "applied logs diverge" in capsys.readouterr().out
+    assert main(["check", str(traces["clean"])]) == 0
+
+
+def test_a_ledger_sim_trace_passes_swarm_check_with_every_running_replicas_log(tmp_path):
+    trace = tmp_path / "t.jsonl"
+    assert main(["sim", str(LOSSY), "--ledger", "--until", "20", "--trace", str(trace)]) == 0
+    events = [json.loads(line) for line in trace.read_text().splitlines()]
+    logs = [e for e in events if e["event"] == "applied_log"]
+    assert sorted(e["robot"] for e in logs) == sorted(r.id for r in load(LOSSY).robots)
+    assert all(e["entries"] for e in logs) and events[-1]["event"] == "sim_ended"
+    assert main(["check", str(trace)]) == 0
 
 
 def test_a_seed_given_alone_is_one_seed(capsys):

@@ -44,6 +44,8 @@ from netsim.links import LinkModel
 from netsim.sim import SimConfig, Simulator, first_instant
 from netsim.topology import HOLDOFF_CAP_S, RepairRotation, failure_timeout_for, holdoff_for
 from swarm import wire
+from swarm.scenario import load
+from swarm.simulate import simulator
 from tests.fleets import random_fleet, random_graph
 from tests.reference import assert_bidder_invariants, may_take, rescore
 from tests.test_cbba_properties import windowless
@@ -349,6 +351,28 @@ def test_same_seed_same_trace_different_seed_different_trace():
     ).run()
     assert digests[0] == digests[1]
     assert other.trace_digest != digests[0]
+
+
+def test_a_lossless_runs_trace_ends_with_its_outcome_so_seeds_that_differ_digest_apart():
+    """CBBA alone on a lossless network records no drops, so its other events are the
+    tasks alone; the closing ``sim_ended`` holds the outcome (the summary's values),
+    and two seeds whose runs went otherwise get different digests (the fleet course:
+    seeds 1 and 2 deliver 1160 and 1157 frames)."""
+    scenario = load(Path(__file__).resolve().parents[1] / "experiments/scenarios/fleet-course.toml")
+    config = SimConfig(until=scenario.duration_s)
+    results = [simulator(scenario, seed=seed, config=config).run() for seed in (1, 2)]
+    for result in results:
+        assert not any(e["event"] == "message_dropped" for e in result.trace)
+        *_, last = result.trace
+        assert last["event"] == "sim_ended" and last["t"] == scenario.duration_s
+        assert last["converged"] == result.converged
+        assert last["converged_at_s"] == result.converged_at_s
+        assert last["assignment"] == result.allocation.assignment
+        assert last["messages"] == result.traffic.as_dict()
+        assert not any(e["event"] == "applied_log" for e in result.trace)  # no ledger
+    assert results[0].traffic.as_dict() != results[1].traffic.as_dict()
+    assert results[0].trace[:-1] == results[1].trace[:-1]  # the tasks alone, as before
+    assert results[0].trace_digest != results[1].trace_digest
 
 
 def test_batched_receive_changes_timing_only_and_stays_deterministic():
