@@ -21,6 +21,7 @@ from experiments import baselines
 from netsim.synchronous import run_synchronous
 from swarm import wire
 from swarm.scenario import Scenario
+from swarm.world import roadmap_fleet
 
 ALGORITHMS = ("cbba", "sga", "hungarian", "cnp", "greedy", "optimal")
 
@@ -31,7 +32,7 @@ def allocate(scenario: Scenario, algorithm: str, gain: str = "standard") -> dict
         raise UsageError(f"--algorithm: expected one of {', '.join(ALGORITHMS)}, got {algorithm!r}")
     if gain not in GAINS:
         raise UsageError(f"--gain: expected one of {', '.join(GAINS)}, got {gain!r}")
-    fleet = scenario.fleet()
+    fleet = roadmap_fleet(scenario)
     graph = scenario.graph() if algorithm == "cbba" else None
     began = time.perf_counter()
     if algorithm == "cbba":

@@ -74,7 +74,7 @@ def batch_simulator(n_robots: int, setup: LiveSetup, horizon_s: float) -> Simula
         scenario = replace(scenario, network=replace(scenario.network, link=link))
     cbba = AsyncConfig(repair_fanout=REPAIR_FANOUT, narrow_relays=is_full_mesh(scenario.graph()))
     config = SimConfig(until=setup.batch_at + horizon_s, ledger=NodeConfig(), cbba=cbba)
-    return simulator(scenario, seed=setup.seed, config=config)
+    return simulator(scenario, seed=setup.seed, config=config, floor=False)  # as the bench
 
 
 def protocol_floor(n_robots: int, setup: LiveSetup) -> dict[str, Any]:

@@ -650,6 +650,11 @@ class Simulator:
             self.handled,
         )
 
+    def events(self) -> list[dict[str, Any]]:
+        """The trace without the run's closing events (``CLOSING_EVENTS``): what happened
+        up to the horizon, which a run to a later horizon extends."""
+        return [e for e in self.trace if e["event"] not in CLOSING_EVENTS]
+
     def applied_logs(self) -> list[dict[str, Any]]:
         """Each running ledger replica's applied log, ``[[index, term], ...]``, as the
         ``applied_log`` event a live agent writes when it stops: what ``swarm check``
@@ -716,6 +721,10 @@ def _fault_fields(fault: Fault) -> dict[str, Any]:
     if fault.one_way:
         fields["one_way"] = True
     return fields
+
+
+CLOSING_EVENTS = ("applied_log", "sim_ended")
+"""Events a run's trace ends with (module doc): the replicas' logs and the outcome."""
 
 
 def default_voters(robots: Sequence[str]) -> tuple[str, ...]:

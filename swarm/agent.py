@@ -67,7 +67,7 @@ from swarm.scenario import Scenario, loads
 from swarm.submit import read_inbox
 from swarm.transport import Transport
 from swarm.wal import WriteAheadLog
-from swarm.world import Roadmap
+from swarm.world import Roadmap, roadmap_fleet
 
 PEER_WAIT_S = 20.0
 
@@ -171,14 +171,7 @@ class Agent:
         travel model the robots drive)."""
         if self.roadmap is None:
             return self.scenario.fleet()
-        robots, tasks = self.scenario.robots, self.scenario.tasks
-        starts, ends = [r.position for r in robots], [t.position for t in tasks]
-        return Fleet(
-            robots,
-            tasks,
-            roadmap_robot_task=self.roadmap.distances(starts, ends),
-            roadmap_task_task=self.roadmap.distances(ends, ends),
-        )
+        return roadmap_fleet(self.scenario, self.roadmap)
 
     def travel(self, task: Task) -> tuple[Any, Any]:
         """A submitted task's distances from every robot and to every catalogue entry."""

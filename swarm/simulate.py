@@ -28,6 +28,7 @@ from netsim.sim import SimConfig, SimResult, Simulator
 from netsim.topology import failure_timeout_for, holdoff_for
 from swarm import wire
 from swarm.scenario import Scenario
+from swarm.world import roadmap_fleet
 
 
 def simulate(
@@ -125,12 +126,15 @@ def simulator(
     config: SimConfig,
     faults: FaultSchedule | None = None,
     observer: Any = None,
+    floor: bool = True,
 ) -> Simulator:
     """The scenario's fleet, graph, link models and faults (or ``faults``) in a Simulator,
-    with CBBA's holdoff and failure detector sized for its graph (``sized``)."""
+    with CBBA's holdoff and failure detector sized for its graph (``sized``).  Travel
+    follows the floor's roadmap (``swarm.world.roadmap_fleet``), as the live agents'
+    on a floor; ``floor=False``: straight lines, as agents run without a floor."""
     graph = scenario.graph()
     return Simulator(
-        scenario.fleet(),
+        roadmap_fleet(scenario) if floor else scenario.fleet(),
         graph,
         scenario.bundle_limit,
         wire.encode,

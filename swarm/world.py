@@ -64,7 +64,7 @@ import pymunk
 import pyrvo
 
 from consensus.errors import UsageError
-from consensus.fleet import BATTERY_FLOOR, Robot
+from consensus.fleet import BATTERY_FLOOR, Fleet, Robot
 from swarm.scenario import Scenario, World, ccw, convex_pieces
 
 Point = tuple[float, float]
@@ -225,6 +225,26 @@ class Roadmap:
     def _nearest(self, p: Point) -> pymunk.PointQueryInfo | None:
         infos = [s.point_query(p) for s in self.shapes]
         return min(infos, key=lambda i: i.distance, default=None)
+
+
+def roadmap_fleet(scenario: Scenario, roadmap: Roadmap | None = None) -> Fleet:
+    """The scenario's fleet with travel along ``roadmap`` (default: the scenario's
+    floor's, when it has obstacles), the routes robots drive around the racks; a
+    floor without obstacles keeps straight lines, which are then its shortest
+    routes.  What the live agents bid with, and so what ``swarm allocate`` and
+    ``swarm sim`` plan with: a bid priced through a rack is one no robot can drive."""
+    if roadmap is None:
+        if not scenario.world.obstacles:
+            return scenario.fleet()
+        roadmap = Roadmap(scenario.world)
+    starts = [r.position for r in scenario.robots]
+    ends = [t.position for t in scenario.tasks]
+    return Fleet(
+        scenario.robots,
+        scenario.tasks,
+        roadmap_robot_task=roadmap.distances(starts, ends),
+        roadmap_task_task=roadmap.distances(ends, ends),
+    )
 
 
 @dataclass(slots=True, eq=False)

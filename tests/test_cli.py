@@ -592,3 +592,42 @@ def test_help_is_plain_text_for_every_subcommand(capsys, argv):
     out = capsys.readouterr().out
     assert stop.value.code == 0 and out.startswith("usage: swarm")
     assert "``" not in out, out
+
+
+def test_allocate_and_sim_price_travel_along_the_floors_roadmap(capsys):
+    """On a floor with racks, ``swarm allocate`` and ``swarm sim`` plan with the routes
+    the robots drive (``roadmap_fleet``), as the live agents bid -- not with straight
+    lines through the racks, which differ here by metres."""
+    import numpy as np
+
+    from consensus.allocation import Allocation
+    from experiments.baselines import sga
+    from netsim.sim import SimConfig
+    from swarm.simulate import simulator
+    from swarm.world import roadmap_fleet
+
+    scenario = load(WAREHOUSE)
+    fleet, straight = roadmap_fleet(scenario), scenario.fleet()
+    assert np.nanmax(np.abs(fleet.robot_task_distance - straight.robot_task_distance)) > 1.0
+    code, out, _ = run(capsys, "allocate", str(WAREHOUSE), "--algorithm", "sga", "--json")
+    result = one_json_object(out)
+    want = Allocation.from_paths(fleet, sga(fleet, scenario.bundle_limit))
+    assert code == 0 and result["paths"] == {r: list(p) for r, p in want.paths.items()}
+    assert result["score"] == pytest.approx(want.score)
+    config = SimConfig(until=1.0)
+    priced = simulator(scenario, seed=1, config=config).fleet.robot_task_distance
+    assert np.array_equal(priced, fleet.robot_task_distance)
+    bare = simulator(scenario, seed=1, config=config, floor=False).fleet.robot_task_distance
+    assert np.array_equal(bare, straight.robot_task_distance)
+
+
+def test_a_floor_without_obstacles_keeps_straight_lines():
+    import numpy as np
+
+    from swarm.world import roadmap_fleet
+
+    scenario = load(FLEET_COURSE)
+    assert not scenario.world.obstacles
+    assert np.array_equal(
+        roadmap_fleet(scenario).robot_task_distance, scenario.fleet().robot_task_distance
+    )

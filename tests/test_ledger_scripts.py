@@ -187,7 +187,7 @@ class SwarmRunner:
         horizon = float(until)
         if horizon <= self.until:
             raise ValueError(f"run {until}: the script already ran to {self.until:g}")
-        before = self.sim.trace if self.sim is not None else []
+        before = self.sim.events() if self.sim is not None else []
         scenario = self.swarm()
         sim = Simulator(
             scenario.fleet(),
@@ -202,7 +202,7 @@ class SwarmRunner:
             config=SimConfig(until=horizon, ledger=NodeConfig(), check=True),
         )
         result = sim.run()
-        if sim.trace[: len(before)] != before:
+        if sim.events()[: len(before)] != before:
             raise AssertionError(f"run {until}: the replay from 0 diverged from the last run")
         if self.sim is not None:
             self.since = (self.until, len(self.most_advanced().applied))
@@ -271,7 +271,7 @@ class SwarmRunner:
         return self.sim
 
     def trace(self) -> list[dict[str, Any]]:
-        return self.simulated().trace
+        return self.simulated().events()
 
 
 def options(args: Sequence[str], allowed: Mapping[str, tuple[str, ...]]) -> dict[str, str]:

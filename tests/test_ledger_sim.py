@@ -338,7 +338,7 @@ def test_batch_claims_skip_only_rivals_that_cannot_win_and_keep_the_score(seed: 
     fleet = scenario.fleet()
     cbba = AsyncConfig(repair_fanout=REPAIR_FANOUT, narrow_relays=True)
     config = SimConfig(until=6.0, ledger=NodeConfig(), cbba=cbba, check=True)
-    trace = simulator(scenario, seed=seed, config=config).run().trace
+    trace = simulator(scenario, seed=seed, config=config, floor=False).run().trace
     proposed = [e for e in trace if e["event"] == "claim_proposed"]
     committed = {}
     for e in trace:
