@@ -28,13 +28,13 @@ EXIT_INTERRUPTED = 130
 DEFAULT_TRACE = "swarm-trace.jsonl"
 """Where ``swarm run`` writes its merged trace unless ``--trace`` says."""
 LIVE_ONLY = ("duration", "trace", "tasks")
+"""``swarm run`` flags only a live run uses: ``--sim`` allocates once, in-process."""
 DESCRIPTION = (
     "Decentralised task allocation for robot fleets: CBBA bundles, a Raft ledger of "
     "claims, a network emulator and a live swarm of robot processes.  "
     "`swarm run` starts the embedded warehouse."
 )
 """What ``swarm --help`` says above the subcommands."""
-"""``swarm run`` flags only a live run uses: ``--sim`` allocates once, in-process."""
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -22,9 +22,10 @@ Layers, slowest first:
    radius ``clearance``, touches no obstacle.  A query point joins the nodes it
    sees; one in the margin band (legal but nearer than ``clearance``) first
    steps straight out of the band.  Query points are terminals (no path runs
-   through another one), so ``go_to`` (Dijkstra) and ``roadmap_distances``
-   (a min-plus product over the corners, for ``consensus.fleet.Fleet``) agree: bids use the travel
-   model the robots drive.  A clear straight line is its own shortest path;
+   through another one), so ``go_to`` (Dijkstra) and ``roadmap_distances`` (a
+   min-plus product over the corners, for ``consensus.fleet.Fleet``) agree: bids
+   use the travel model the robots drive (``roadmap_fleet``, also for offline
+   planning on a floor with obstacles).  A clear straight line is its own shortest path;
    unreachable pairs (a task on a rack, a walled-off room) are ``inf``.
 2. Avoidance, every ``floor(1 / (dt * avoidance_hz))`` steps (20 Hz by default,
    >= 10 Hz enforced): the preferred velocity points at the next waypoint at
