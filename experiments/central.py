@@ -300,10 +300,7 @@ def with_central(fleet: Fleet, world_size: tuple[float, float]) -> Fleet:
         speed=1.0,
         skills=frozenset(),
     )
-    rt, tt = fleet.roadmap_robot_task, fleet.roadmap_task_task
-    if rt is not None:  # its travel is never priced (it is capable of nothing): inf
-        rt = np.vstack([rt, np.full((1, fleet.n_tasks), np.inf)])
-    return Fleet((*fleet.robots, node), fleet.tasks, roadmap_robot_task=rt, roadmap_task_task=tt)
+    return Fleet((*fleet.robots, node), fleet.tasks)
 
 
 def star_graph(fleet: Fleet) -> nx.Graph:

@@ -63,7 +63,6 @@ from swarm.launch import Launch
 from swarm.lifecycle import run_until_stopped
 from swarm.scenario import Scenario, loads
 from swarm.transport import Transport
-from swarm.world import roadmap_fleet
 
 TICK_S = 0.1
 PEER_WAIT_S = 20.0
@@ -115,9 +114,7 @@ class Process:
         self.run, self.id = run, node_id
         self.config = json.loads((run / "config.json").read_text())
         self.scenario = loads(self.config["scenario"], "config.json")
-        on_floor = bool(self.config.get("world"))  # then plan the routes robots drive
-        fleet = roadmap_fleet(self.scenario) if on_floor else self.scenario.fleet()
-        self.fleet = with_central(fleet, self.scenario.world.size)
+        self.fleet = with_central(self.scenario.fleet(), self.scenario.world.size)
         if node_id not in self.fleet.robot_index:
             raise UsageError(f"--id: {node_id!r} is neither a robot of the scenario nor central")
         self.index = self.fleet.robot_index[node_id]

@@ -173,6 +173,9 @@ class Scenario:
     ``netsim.topology.failure_timeout_for``)."""
     kinds: Mapping[str, str] = field(default_factory=dict)
     """Robot id -> ``kind``, for the robots that name one (module doc)."""
+    floor_given: bool = True
+    """Did the file describe its floor (a ``[world]`` table)?  Without one, a live run
+    uses the default floor; offline planning an open plane (``roadmap_fleet``)."""
 
     def fleet(self) -> Fleet:
         return Fleet(self.robots, self.tasks)
@@ -259,6 +262,7 @@ def _parse(raw: Mapping[str, Any], source: str) -> Scenario:
         source=source,
         failure_timeout_s=_failure_timeout(alloc),
         kinds=kinds,
+        floor_given="world" in raw,
     )
 
 

@@ -229,17 +229,22 @@ class Roadmap:
 
 
 def roadmap_fleet(scenario: Scenario, roadmap: Roadmap | None = None) -> Fleet:
-    """The scenario's fleet with travel along ``roadmap`` (default: the scenario's
-    floor's, when it has obstacles), the routes robots drive around the racks; a
-    floor without obstacles keeps straight lines, which are then its shortest
-    routes.  What the live agents bid with, and so what ``swarm allocate`` and
-    ``swarm sim`` plan with: a bid priced through a rack is one no robot can drive."""
-    if roadmap is None:
-        if not scenario.world.obstacles:
-            return scenario.fleet()
-        roadmap = Roadmap(scenario.world)
+    """The scenario's fleet with travel along a floor's roadmap: the routes robots
+    drive, around racks and out of the margin band by the walls.  ``roadmap``: the
+    floor a live agent drives on; default: the floor the scenario describes, and
+    none -- an open plane, straight lines -- if it describes none
+    (``Scenario.floor_given``).  What the live agents bid with, and so what ``swarm
+    allocate`` and ``swarm sim`` plan with: a bid priced through a rack is one no
+    robot can drive.  Straight lines (``Scenario.fleet``) also where they are the
+    routes -- no obstacles, and every robot and task clear of the walls' margin --
+    so there both are the same numbers, bit for bit, offline and live."""
+    if roadmap is None and not scenario.floor_given:
+        return scenario.fleet()
+    roadmap = roadmap or Roadmap(scenario.world)
     starts = [r.position for r in scenario.robots]
     ends = [t.position for t in scenario.tasks]
+    if not scenario.world.obstacles and all(map(roadmap.free, starts + ends)):
+        return scenario.fleet()
     return Fleet(
         scenario.robots,
         scenario.tasks,

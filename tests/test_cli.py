@@ -621,13 +621,37 @@ def test_allocate_and_sim_price_travel_along_the_floors_roadmap(capsys):
     assert np.array_equal(bare, straight.robot_task_distance)
 
 
-def test_a_floor_without_obstacles_keeps_straight_lines():
+def test_travel_is_straight_only_where_straight_lines_are_the_routes_robots_drive():
+    """No obstacles and every point clear of the walls' margin: straight lines, bit for
+    bit.  A robot in the margin band steps out of it first, as it drives live
+    (``Roadmap.path``), so its travel is the roadmap's even on an empty floor."""
     import numpy as np
 
-    from swarm.world import roadmap_fleet
+    from swarm.scenario import loads
+    from swarm.world import Roadmap, roadmap_fleet
 
-    scenario = load(FLEET_COURSE)
-    assert not scenario.world.obstacles
+    def scenario(x: float):
+        return loads(
+            "[scenario]\nname = 'band'\nseed = 1\nduration_s = 30.0\n"
+            "[world]\nsize = [10.0, 10.0]\n"
+            f"[[robots]]\nid = 'r0'\nposition = [{x}, 2.0]\nspeed = 1.0\nskills = ['pick']\n"
+            "[[tasks]]\nid = 't0'\nposition = [5.0, 8.0]\nskill = 'pick'\nvalue = 100.0\n"
+        )
+
+    clear = scenario(2.0)
     assert np.array_equal(
-        roadmap_fleet(scenario).robot_task_distance, scenario.fleet().robot_task_distance
+        roadmap_fleet(clear).robot_task_distance, clear.fleet().robot_task_distance
     )
+    band = scenario(0.45)
+    roadmap = Roadmap(band.world)
+    assert not roadmap.free((0.45, 2.0))
+    priced = roadmap_fleet(band).robot_task_distance
+    assert np.array_equal(priced, roadmap.distances([(0.45, 2.0)], [(5.0, 8.0)]))
+    assert priced[0, 0] > band.fleet().robot_task_distance[0, 0] + 0.01
+    course = load(FLEET_COURSE)  # no [world] table: an open plane offline, as ever
+    assert not course.floor_given and band.floor_given
+    assert np.array_equal(
+        roadmap_fleet(course).robot_task_distance, course.fleet().robot_task_distance
+    )
+    on_floor = roadmap_fleet(course, Roadmap(course.world))  # live: the default floor
+    assert not np.array_equal(on_floor.robot_task_distance, course.fleet().robot_task_distance)

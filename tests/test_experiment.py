@@ -665,17 +665,3 @@ def test_a_study_names_the_commits_its_rows_were_measured_on():
     rows = [{"commit": "b"}, {"commit": "a"}, {"commit": "b"}, {"commit": ""}]
     assert measured_on(rows) == "`b` (2 rows), `a` (1 row), `unknown` (1 row)"
     assert measured_on([{"commit": "a"}] * 3) == "`a`"
-
-
-def test_the_central_node_keeps_the_fleets_roadmap_travel():
-    """A live central allocator on a floor plans with the routes robots drive: adding
-    its node keeps the fleet's roadmap distances (its own row: never priced, inf)."""
-    from swarm.scenario import load
-    from swarm.world import roadmap_fleet
-
-    scenario = load(Path(__file__).resolve().parents[1] / "experiments/scenarios/warehouse.toml")
-    fleet = roadmap_fleet(scenario)
-    hub = with_central(fleet, scenario.world.size)
-    assert np.array_equal(hub.robot_task_distance[:-1], fleet.robot_task_distance)
-    assert np.isinf(hub.robot_task_distance[-1]).all()
-    assert np.array_equal(hub.task_task_distance, fleet.task_task_distance)
