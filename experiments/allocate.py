@@ -14,9 +14,12 @@ from __future__ import annotations
 import time
 from typing import Any
 
+import numpy as np
+
 from consensus.allocation import Allocation
 from consensus.cbba import GAINS
 from consensus.errors import UsageError
+from consensus.fleet import Fleet
 from experiments import baselines
 from netsim.synchronous import run_synchronous
 from swarm import wire
@@ -26,13 +29,16 @@ from swarm.world import roadmap_fleet
 ALGORITHMS = ("cbba", "sga", "hungarian", "cnp", "greedy", "optimal")
 
 
-def allocate(scenario: Scenario, algorithm: str, gain: str = "standard") -> dict[str, Any]:
-    """Run ``algorithm`` on the scenario and return the result record."""
+def allocate(
+    scenario: Scenario, algorithm: str, gain: str = "standard", fleet: Fleet | None = None
+) -> dict[str, Any]:
+    """Run ``algorithm`` on the scenario and return the result record; ``fleet``: the
+    scenario's, already built (default ``roadmap_fleet``)."""
     if algorithm not in ALGORITHMS:
         raise UsageError(f"--algorithm: expected one of {', '.join(ALGORITHMS)}, got {algorithm!r}")
     if gain not in GAINS:
         raise UsageError(f"--gain: expected one of {', '.join(GAINS)}, got {gain!r}")
-    fleet = roadmap_fleet(scenario)
+    fleet = roadmap_fleet(scenario) if fleet is None else fleet
     graph = scenario.graph() if algorithm == "cbba" else None
     began = time.perf_counter()
     if algorithm == "cbba":
@@ -82,3 +88,21 @@ def _record(
         "conflicts": list(allocation.conflicts),
         "wall_s": wall,
     }
+
+
+def unreachable(fleet: Fleet) -> list[str]:
+    """What a plan on this fleet's floor leaves out for want of a route, as sentences:
+    robots that can reach no task they are able to do, tasks that no able robot can
+    reach (inside an inflated rack, or walled off: ``inf`` travel)."""
+    able, reach = fleet.capability, np.isfinite(fleet.robot_task_distance)
+    out = [
+        f"{robot.id} can reach none of the {int(able[r].sum())} tasks it is able to do"
+        for r, robot in enumerate(fleet.robots)
+        if able[r].any() and not (able[r] & reach[r]).any()
+    ]
+    out += [
+        f"{task.id}: no robot able to do it can reach it"
+        for j, task in enumerate(fleet.tasks)
+        if able[:, j].any() and not (able[:, j] & reach[:, j]).any()
+    ]
+    return out

@@ -119,10 +119,15 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _allocate(args: argparse.Namespace) -> int:
-    from experiments.allocate import allocate
+    from experiments.allocate import allocate, unreachable
     from swarm.scenario import load
+    from swarm.world import roadmap_fleet
 
-    result = allocate(load(args.scenario), args.algorithm, args.gain)
+    scenario = load(args.scenario)
+    fleet = roadmap_fleet(scenario)
+    for problem in unreachable(fleet):  # the plan leaves these out: say so, not silently
+        print(f"swarm allocate: note: {problem} on this floor", file=sys.stderr)
+    result = allocate(scenario, args.algorithm, args.gain, fleet)
     if args.json:
         print(json.dumps(result))
     else:

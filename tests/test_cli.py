@@ -655,3 +655,25 @@ def test_travel_is_straight_only_where_straight_lines_are_the_routes_robots_driv
     )
     on_floor = roadmap_fleet(course, Roadmap(course.world))  # live: the default floor
     assert not np.array_equal(on_floor.robot_task_distance, course.fleet().robot_task_distance)
+
+
+def test_allocate_says_which_robots_and_tasks_the_floor_leaves_without_a_route(capsys, tmp_path):
+    """A task inside an inflated rack, a robot inside one: the plan leaves them out
+    (unassigned, nothing planned), and ``swarm allocate`` says so on stderr; the
+    result on stdout is unchanged in form.  The shipped warehouse gets no note."""
+    text = WAREHOUSE.read_text()
+    assert "position = [30.4, 11.1]" in text and "position = [2.0, 2.0]" in text
+    racked = tmp_path / "racked.toml"
+    racked.write_text(
+        text.replace("position = [30.4, 11.1]", "position = [11.0, 11.1]").replace(
+            "position = [2.0, 2.0]", "position = [27.0, 12.0]"
+        )
+    )
+    code, out, err = run(capsys, "allocate", str(racked), "--algorithm", "sga", "--json")
+    result = one_json_object(out)
+    assert code == 0 and RESULT_KEYS <= set(result)
+    assert result["assignment"]["t00"] is None and result["paths"]["amr-1"] == []
+    assert "t00: no robot able to do it can reach it" in err
+    assert "amr-1 can reach none of the" in err and err.count("\n") == 2
+    code, out, err = run(capsys, "allocate", str(WAREHOUSE), "--json")
+    assert code == 0 and err == ""
