@@ -118,15 +118,25 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _allocate(args: argparse.Namespace) -> int:
-    from experiments.allocate import allocate, unreachable
-    from swarm.scenario import load
+def _planned_fleet(scenario: Any, command: str) -> Any:
+    """The scenario's fleet priced on its floor (``roadmap_fleet``), after a note on
+    stderr for each robot or task the floor leaves without a route: the plan leaves
+    them out, and says so rather than silently."""
+    from experiments.allocate import unreachable
     from swarm.world import roadmap_fleet
 
-    scenario = load(args.scenario)
     fleet = roadmap_fleet(scenario)
-    for problem in unreachable(fleet):  # the plan leaves these out: say so, not silently
-        print(f"swarm allocate: note: {problem} on this floor", file=sys.stderr)
+    for problem in unreachable(fleet):
+        print(f"swarm {command}: note: {problem} on this floor", file=sys.stderr)
+    return fleet
+
+
+def _allocate(args: argparse.Namespace) -> int:
+    from experiments.allocate import allocate
+    from swarm.scenario import load
+
+    scenario = load(args.scenario)
+    fleet = _planned_fleet(scenario, "allocate")
     result = allocate(scenario, args.algorithm, args.gain, fleet)
     if args.json:
         print(json.dumps(result))
@@ -530,7 +540,7 @@ def _run(args: argparse.Namespace) -> int:
             f"swarm run: '{scenario.name}' ({len(scenario.robots)} robots, "
             f"{len(scenario.tasks)} tasks) through the in-process synchronous simulator."
         )
-    result = allocate(scenario, "cbba")
+    result = allocate(scenario, "cbba", fleet=_planned_fleet(scenario, "run"))
     print(json.dumps(result) if args.json else "", end="\n" if args.json else "")
     if not args.json:
         _print_allocation(result)

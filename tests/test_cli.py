@@ -659,8 +659,9 @@ def test_travel_is_straight_only_where_straight_lines_are_the_routes_robots_driv
 
 def test_allocate_says_which_robots_and_tasks_the_floor_leaves_without_a_route(capsys, tmp_path):
     """A task inside an inflated rack, a robot inside one: the plan leaves them out
-    (unassigned, nothing planned), and ``swarm allocate`` says so on stderr; the
-    result on stdout is unchanged in form.  The shipped warehouse gets no note."""
+    (unassigned, nothing planned), and ``swarm allocate`` and ``swarm run --sim`` say
+    so on stderr; the result on stdout is unchanged in form.  The shipped warehouse
+    and the embedded default get no note."""
     text = WAREHOUSE.read_text()
     assert "position = [30.4, 11.1]" in text and "position = [2.0, 2.0]" in text
     racked = tmp_path / "racked.toml"
@@ -675,5 +676,10 @@ def test_allocate_says_which_robots_and_tasks_the_floor_leaves_without_a_route(c
     assert result["assignment"]["t00"] is None and result["paths"]["amr-1"] == []
     assert "t00: no robot able to do it can reach it" in err
     assert "amr-1 can reach none of the" in err and err.count("\n") == 2
-    code, out, err = run(capsys, "allocate", str(WAREHOUSE), "--json")
-    assert code == 0 and err == ""
+    code, out, err = run(capsys, "run", str(racked), "--sim", "--json")
+    assert one_json_object(out)["assignment"]["t00"] is None
+    assert "swarm run: note: t00: no robot able to do it can reach it on this floor" in err
+    assert "swarm run: note: amr-1 can reach none of the" in err and err.count("\n") == 2
+    for command in (("allocate", str(WAREHOUSE), "--json"), ("run", "--sim", "--json")):
+        code, out, err = run(capsys, *command)
+        assert code == 0 and err == ""

@@ -34,9 +34,9 @@ from tests.fleets import TWO_ROBOTS
 LOSSY = "experiments/scenarios/lossy-partition.toml"
 RAFT_BUG_BUDGET = {"commit_without_quorum": 12, "skip_vote_term_check": 38}
 """Each planted Raft bug is caught by the campaign within this many seeds (0, 1, ...).
-Measured over seeds 0-59: commit_without_quorum in 14 (first: seed 2), as state
-machine safety.  skip_vote_term_check, as election safety, in 16 of seeds 0-239
-(6.7 %; first: seed 37).  Which seeds catch a bug moves with any change to the
+Measured over seeds 0-59: commit_without_quorum in 9 (first: seed 3, then 11), as
+state machine safety.  skip_vote_term_check, as election safety, in 19 of seeds 0-239
+(7.9 %; first: seed 25).  Which seeds catch a bug moves with any change to the
 message pattern, because the link models draw per message: before a robot's own
 new bids went out at once (``AsyncBidder._bids_anew``) it was 6 of seeds 0-59,
 first seed 1.
