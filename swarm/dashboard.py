@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rich import box
 from rich.console import Console, Group
 from rich.live import Live
 from rich.table import Table
@@ -56,6 +57,9 @@ ROBOT_COLUMNS = (
     "sent",
     "drops",
 )
+HEADERS = {"battery": "batt", "executing": "task", "applied": "log"}
+"""Shown in place of the longer column names, to fit 80 columns."""
+WRAPPED = ("path", "drops")
 Status = Mapping[str, Any]
 
 
@@ -170,9 +174,18 @@ def fleet_summary(
 
 # -- drawing -----------------------------------------------------------------------------
 def table(statuses: Mapping[str, Status], title: str) -> Table:
-    view = Table(title=title)
+    """The robot table, laid out for a terminal as narrow as 80 columns: no vertical
+    rules, short headers (``HEADERS``), and only the two free-text columns, the path
+    and the drops, wrapped or cut (the fleet line below gives the drops in full) --
+    every other cell is whole, so a robot's id, health and role are never cut to an
+    ellipsis (at 80 columns ``amr-1`` and ``amr-2`` both read "amr…" in rich's
+    default layout)."""
+    view = Table(title=title, box=box.SIMPLE_HEAD, padding=(0, 1, 0, 0), pad_edge=False)
+    widest = max(map(len, statuses), default=0)  # an id is never cut, however crowded
     for column in ROBOT_COLUMNS:
-        view.add_column(column)
+        wrapped = column in WRAPPED
+        least = widest if column == "robot" else 4 if wrapped else None
+        view.add_column(HEADERS.get(column, column), no_wrap=not wrapped, min_width=least)
     for robot, s in sorted(statuses.items()):
         view.add_row(*robot_row(robot, s))
     return view

@@ -146,3 +146,29 @@ def test_the_status_line_of_a_fleet_with_no_live_robot_says_no_term():
         "leader none, term - | 1 stopped | tasks 0 open / 0 claimed / 1 done"
         in console.export_text()
     )
+
+
+@pytest.mark.parametrize("width", [80, 120])
+def test_at_80_columns_every_robot_id_health_and_role_is_whole(width):
+    """The default fleet at a terminal's usual width: rich's default layout cut the
+    ids to "amr…" (three robots alike) and the health to "ope…".  Every row's first
+    line still holds the id, health, role, leader and task whole; nothing is wider
+    than the terminal; the path and drops wrap or are cut, and given room they show."""
+    from rich.console import Console
+
+    ids = ["amr-1", "amr-2", "amr-3", "arm-1", "drone-1~12"]
+    fields = dict(health="operational", battery=76, role="follower", term=1, leader="arm-1")
+    robots = {
+        rid: status(774, 104, {"dropped:unroutable": 1}, task="t10", path=["t10", "t05"], **fields)
+        for rid in ids
+    }
+    console = Console(width=width, record=True)
+    console.print(table(robots, "live"))
+    lines = console.export_text().splitlines()
+    assert max(map(len, lines)) <= width
+    for rid in ids:
+        (row,) = [line for line in lines if line.split()[:1] == [rid]]
+        assert row.split()[1:5] == ["operational", "76%", "follower", "1"], row
+        assert "arm-1 t10 t10" in " ".join(row.split())
+    if width == 120:
+        assert "t10 t05" in lines[-2] and "unroutable 1" in lines[-2]
