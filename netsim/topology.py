@@ -8,7 +8,10 @@ Kinds (the scenario's ``[network] topology``):
 * ``grid``  -- robots laid row by row, in file order, on the most nearly square
   grid with ``ceil(sqrt(N))`` columns; 4-neighbour links.
 * ``range`` -- a random geometric graph: a link wherever two robots stand
-  within ``range_m`` metres (the radio range).
+  within ``range_m`` metres (the radio range).  Built from the scenario's
+  positions; where robots move, the links follow them (``in_range``, which the
+  live agents apply to the poses they read; the simulator's robots stand still,
+  so its graph is the whole answer there).
 * ``edges`` -- exactly the given pairs of robot ids.
 
 Nodes are robot indices ``0..N-1`` so that the cores' arrays index directly.
@@ -74,11 +77,17 @@ def _range_edges(
 ) -> list[tuple[int, int]]:
     if range_m is None or not range_m > 0:
         raise UsageError("network.range_m: expected a positive number for topology 'range'")
+    return [(a, b) for a in range(len(positions)) for b in in_range(positions, a, range_m) if a < b]
+
+
+def in_range(positions: Sequence[tuple[float, float]], robot: int, range_m: float) -> list[int]:
+    """The robots within ``range_m`` metres of ``robot`` (itself excluded), in roster
+    order: its neighbours in the ``range`` graph of robots standing at ``positions``."""
+    here = positions[robot]
     return [
-        (a, b)
-        for a in range(len(positions))
-        for b in range(a + 1, len(positions))
-        if math.dist(positions[a], positions[b]) <= range_m
+        other
+        for other, there in enumerate(positions)
+        if other != robot and math.dist(here, there) <= range_m
     ]
 
 

@@ -27,7 +27,14 @@ and sends velocity commands: work starts on arrival and takes the task's
 duration; bids use the floor's
 roadmap distances (the travel model the robots drive); the battery goes to
 ``RobotNode.battery``, and a charging robot with no work drives to the
-nearest dock.  Without a floor the work is the duration alone.  Tasks
+nearest dock.  With ``topology = "range"`` on a floor, the radio range moves
+with the robots: the driver follows every robot's pose, and each tick the CBBA
+neighbours become the robots within ``range_m`` of this one by the latest poses
+(``netsim.topology.in_range``; ``follow_range``, an ``in_range`` trace event
+when they change).  As in the simulator, the range is CBBA's gossip graph:
+Raft and other unicasts reach any robot.  Without a floor the robots stand
+where the scenario puts them, and so does the range graph.  Without a floor
+the work is the duration alone.  Tasks
 submitted to the running swarm arrive through ``RUN/inbox`` (``swarm.submit``)
 and fill the reserved slots (``config.json`` ``submit_slots``).
 
@@ -58,7 +65,7 @@ from consensus.fleet import Fleet, Task, with_slots
 from consensus.messages import KIND_OF, BidTable
 from consensus.robot import NodeConfig, RobotNode
 from netsim.sim import default_voters
-from netsim.topology import RepairRotation, holdoff_for, is_full_mesh
+from netsim.topology import RepairRotation, holdoff_for, in_range, is_full_mesh
 from swarm import wire
 from swarm.arrivals import Arrivals
 from swarm.drive import TICK_S, Driver
@@ -145,6 +152,9 @@ class Agent:
         self.trace = open(run / "trace" / f"{robot_id}.jsonl", "a", encoding="utf-8")  # noqa: SIM115
         self.wal = WriteAheadLog.open(run / "wal" / robot_id)
         self.node = self._node()
+        network = self.scenario.network
+        self.range_m = network.range_m if network.topology == "range" else None
+        """The radio range the CBBA neighbours follow, for a ``range`` topology."""
         self.world = self._driver() if self.roadmap is not None else None
 
     def _driver(self) -> Driver:
@@ -155,7 +165,8 @@ class Agent:
         while not all(p.exists() for p in names) and time.monotonic() < deadline:
             time.sleep(0.05)
         pub, cmd = (p.read_text() for p in names)
-        return Driver(self, (pub, cmd), self.roadmap)
+        peers = [r.id for r in self.scenario.robots if r.id != self.id] if self.range_m else []
+        return Driver(self, (pub, cmd), self.roadmap, peers)
 
     def _endpoint(self) -> str:
         """Where to bind: the config's fixed endpoint (``swarm.standalone``, any host);
@@ -251,9 +262,22 @@ class Agent:
                 self.perform(self.node.on_tick(now))
                 if self.world is not None:
                     self.world.tick(now)
+                    self.follow_range()
             if time.time() >= next_status:
                 self.status()
                 next_status = time.time() + 1.0
+
+    def follow_range(self) -> None:
+        """The CBBA neighbours: the robots within ``range_m`` by the latest poses the
+        driver read (a robot not yet heard of stands where the scenario puts it)."""
+        if self.range_m is None or self.world is None:
+            return
+        robots, seen = self.scenario.robots, self.world.positions
+        positions = [seen.get(r.id, r.position) for r in robots]
+        near = [robots[n].id for n in in_range(positions, self.index, self.range_m)]
+        if near != self.neighbours:
+            self.neighbours = near
+            self.record("in_range", robots=near)
 
     def due(self, next_tick: float) -> float:
         """Monotonic time to wake by: the next tick, a delayed frame's release, the

@@ -26,6 +26,7 @@ reported to the node, which starts the service time then.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import zmq
@@ -77,13 +78,20 @@ def pursuit(here: Point, route: list[Point], speed: float) -> Point:
 class Driver:
     """One robot's link to the floor process: pose in, route and velocity out."""
 
-    def __init__(self, agent: Any, endpoints: tuple[str, str], roadmap: Roadmap) -> None:
+    def __init__(
+        self, agent: Any, endpoints: tuple[str, str], roadmap: Roadmap, peers: Sequence[str] = ()
+    ) -> None:
+        """``peers``: other robots whose poses to follow too (``positions``), for a
+        radio range that moves with the robots (``swarm.agent``)."""
         self.agent, self.roadmap, self.id = agent, roadmap, agent.id
         context = zmq.Context.instance()
         self.sub, self.push = context.socket(zmq.SUB), context.socket(zmq.PUSH)
         for sock in (self.sub, self.push):
             sock.setsockopt(zmq.LINGER, 0)
-        self.sub.setsockopt(zmq.SUBSCRIBE, f"{self.id}/pose".encode())
+        for robot in (self.id, *peers):
+            self.sub.setsockopt(zmq.SUBSCRIBE, f"{robot}/pose".encode())
+        self.positions: dict[str, Point] = {}
+        """The latest position read of this robot and each of ``peers``."""
         self.sub.connect(endpoints[0])
         self.push.setsockopt(zmq.SNDHWM, 100)
         self.push.connect(endpoints[1])
@@ -143,7 +151,7 @@ class Driver:
             self.agent.transport.counts["dropped:world_hwm"] += 1
 
     def _poses(self) -> bool:
-        """Take every pose waiting; True if there was one."""
+        """Take every pose waiting; True if there was one of this robot's own."""
         fresh = False
         while True:
             try:
@@ -155,7 +163,10 @@ class Driver:
             except PeerError:
                 self.agent.transport.counts["dropped:world_malformed"] += 1
                 continue
-            if isinstance(pose, Pose):
+            if not isinstance(pose, Pose):
+                continue
+            self.positions[pose.robot] = (pose.x, pose.y)
+            if pose.robot == self.id:
                 self.pose, self.battery, fresh = pose, pose.battery, True
 
     def close(self) -> None:

@@ -157,3 +157,31 @@ def test_a_copy_delayed_beyond_any_run_is_dropped_not_kept() -> None:
         assert transport.delayed == [] and transport.next_due() is None
     finally:
         transport.close()
+
+
+def test_on_a_range_topology_the_neighbours_follow_the_poses():
+    """r0 starts with r1 in range and r2 out of it; as the poses move, CBBA's
+    neighbours are recomputed every tick, an ``in_range`` event marks each change,
+    and a robot not yet seen stands where the scenario puts it.  Off a range
+    topology (``range_m`` None) nothing moves."""
+    agent = object.__new__(Agent)
+    agent.id, agent.index, agent.range_m = "r0", 0, 5.0
+    spots = {"r0": (0.0, 0.0), "r1": (3.0, 0.0), "r2": (20.0, 0.0)}
+    robots = [SimpleNamespace(id=r, position=p) for r, p in spots.items()]
+    agent.scenario = SimpleNamespace(robots=robots)
+    agent.world = SimpleNamespace(positions={})
+    agent.neighbours = ["r1"]
+    events: list[tuple[str, dict[str, Any]]] = []
+    agent.record = lambda event, **fields: events.append((event, fields))
+    agent.follow_range()
+    assert agent.neighbours == ["r1"] and events == [], "the scenario's graph, unchanged"
+    agent.world.positions.update(r0=(10.0, 0.0), r2=(14.0, 0.0))  # r0 drove towards r2
+    agent.follow_range()
+    assert agent.neighbours == ["r2"] and events == [("in_range", {"robots": ["r2"]})]
+    agent.world.positions["r1"] = (7.0, 0.0)
+    agent.follow_range()
+    assert agent.neighbours == ["r1", "r2"] and len(events) == 2
+    agent.range_m = None
+    agent.world.positions["r0"] = (100.0, 100.0)
+    agent.follow_range()
+    assert agent.neighbours == ["r1", "r2"] and len(events) == 2

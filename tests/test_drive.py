@@ -5,12 +5,13 @@ from __future__ import annotations
 import json
 import math
 import time
+from types import SimpleNamespace
 
 import pytest
 
 from consensus.errors import PeerError
 from swarm import wire
-from swarm.drive import TICK_S, CmdVel, pursuit
+from swarm.drive import TICK_S, CmdVel, Driver, pursuit
 from swarm.floor import FloorProcess
 from swarm.world import BRAKE_MS2, DT
 
@@ -23,6 +24,11 @@ size = [20.0, 10.0]
 [[robots]]
 id = "r0"
 position = [2.0, 2.0]
+speed = 1.5
+skills = ["pick"]
+[[robots]]
+id = "r1"
+position = [15.0, 8.0]
 speed = 1.5
 skills = ["pick"]
 """
@@ -89,3 +95,46 @@ def test_a_robot_whose_commands_stop_is_halted_by_the_watchdog(floor, monkeypatc
     monkeypatch.setattr(time, "monotonic", lambda: later)
     floor.watchdog()
     assert not floor.driving
+
+
+def fake_agent(robot: str, index: int) -> SimpleNamespace:
+    """What a ``Driver`` reads of its agent."""
+    return SimpleNamespace(
+        id=robot,
+        index=index,
+        fleet=SimpleNamespace(robots=[SimpleNamespace(battery=100.0)] * 2, speed=[1.5, 1.5]),
+        scenario=SimpleNamespace(world=SimpleNamespace(docks=[])),
+    )
+
+
+def read_poses(driver: Driver, floor: FloorProcess, want: set[str]) -> None:
+    """Publish until the driver has read a position of every robot in ``want`` (a SUB
+    socket drops what is published before its subscription is up): bounded."""
+    deadline = time.monotonic() + 5.0
+    while set(driver.positions) < want and time.monotonic() < deadline:
+        floor.publish()
+        time.sleep(0.02)
+        driver._poses()
+
+
+def test_a_driver_follows_its_peers_poses_only_when_asked(floor, tmp_path):
+    """For a radio range that moves with the robots the agent needs every robot's
+    position: a driver given ``peers`` reads theirs too, and still takes only its own
+    pose as its own; without peers it reads its own alone."""
+    endpoints = tuple((tmp_path / "endpoints" / n).read_text() for n in ("world-pub", "world-cmd"))
+    roadmap = floor.floor.roadmap
+    following = Driver(fake_agent("r0", 0), endpoints, roadmap, peers=["r1"])
+    alone = Driver(fake_agent("r0", 0), endpoints, roadmap)
+    try:
+        read_poses(following, floor, {"r0", "r1"})
+        read_poses(alone, floor, {"r0"})
+        for _ in range(10):  # more poses of both robots reach the socket
+            floor.publish()
+        time.sleep(0.05)
+        alone._poses()
+        assert following.positions == {"r0": (2.0, 2.0), "r1": (15.0, 8.0)}
+        assert following.pose is not None and (following.pose.x, following.pose.y) == (2.0, 2.0)
+        assert alone.positions == {"r0": (2.0, 2.0)}
+    finally:
+        following.close()
+        alone.close()

@@ -400,3 +400,60 @@ def test_the_children_of_a_sigkilled_launcher_stop_themselves(tmp_path, monkeypa
         events = traces.read(run_dir / "trace" / f"{robot}.jsonl")
         assert events[-1]["event"] == "applied_log", robot
     assert (run_dir / "trace" / "world.jsonl").exists(), "the world process closed too"
+
+
+RANGED = """
+[scenario]
+name = "ranged"
+seed = 1
+duration_s = 16.0
+[world]
+size = [40.0, 10.0]
+docks = [[1.0, 8.0]]
+[network]
+topology = "range"
+range_m = 6.0
+[[robots]]
+id = "r0"
+position = [2.0, 2.0]
+speed = 2.0
+skills = ["weld"]
+[[robots]]
+id = "r1"
+position = [4.0, 2.0]
+speed = 1.0
+skills = ["pick"]
+[[robots]]
+id = "r2"
+position = [4.0, 5.0]
+speed = 1.0
+skills = ["pick"]
+[[tasks]]
+id = "far"
+position = [37.0, 2.0]
+skill = "weld"
+value = 10.0
+duration = 1.0
+"""
+
+
+def test_on_a_range_topology_the_links_follow_the_robots_as_they_drive(tmp_path):
+    """Three robots start within 6 m of each other; r0, the only welder, claims a
+    task 35 m away and drives there.  Its CBBA neighbours follow its pose: the
+    ``in_range`` events of r0 end with nobody, and r1's and r2's with each other
+    alone, once r0 has driven past the range -- where the range graph built from
+    the scenario would have kept them linked for the whole run."""
+    scenario = loads(RANGED, "<ranged>")
+    run = Launch(scenario, RANGED, scenario.duration_s, scenario.seed)
+    run.start()
+    summary = finish(run, tmp_path)
+    assert summary["violations"] == 0, summary["problems"]
+    events = traces.read(summary["trace"])
+    ranges = {
+        robot: [e["robots"] for e in events if e["event"] == "in_range" and e["robot"] == robot]
+        for robot in ("r0", "r1", "r2")
+    }
+    assert ranges["r0"] and ranges["r0"][-1] == [], ranges
+    assert ranges["r1"][-1] == ["r2"] and ranges["r2"][-1] == ["r1"], ranges
+    started = [e for e in events if e["event"] == "task_started" and e["task"] == "far"]
+    assert started and started[0]["robot"] == "r0", "r0 drove to its task"

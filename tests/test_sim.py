@@ -42,7 +42,14 @@ from experiments.baselines import optimal
 from netsim.faults import FaultSchedule, random_schedule
 from netsim.links import LinkModel
 from netsim.sim import SimConfig, Simulator, first_instant
-from netsim.topology import HOLDOFF_CAP_S, RepairRotation, failure_timeout_for, holdoff_for
+from netsim.topology import (
+    HOLDOFF_CAP_S,
+    RepairRotation,
+    build_graph,
+    failure_timeout_for,
+    holdoff_for,
+    in_range,
+)
 from swarm import wire
 from swarm.scenario import load
 from swarm.simulate import simulator
@@ -1102,3 +1109,15 @@ def test_the_compiled_merge_refuses_sizes_or_winners_it_cannot_index():
     with pytest.raises(ValueError, match="outside the roster"):
         consensus(0, mine, forged, flags, flags.copy())
     assert mine.winners.tolist() == [-1, -1] and consensus(0, mine, good, flags, flags) is True
+
+
+@given(
+    st.lists(st.tuples(st.floats(0, 50), st.floats(0, 50)), min_size=1, max_size=12),
+    st.floats(0.1, 60),
+)
+def test_in_range_is_the_range_graphs_neighbourhood(positions, range_m):
+    """``in_range`` (which live agents apply to moving robots) and the ``range`` graph
+    (built once from the scenario) are one rule: within ``range_m``, inclusive."""
+    graph = build_graph("range", positions, range_m=range_m)
+    for robot in range(len(positions)):
+        assert in_range(positions, robot, range_m) == sorted(graph[robot])
