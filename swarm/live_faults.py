@@ -17,10 +17,12 @@ fault when its ``at`` comes (wall seconds since the shared epoch) and, on every
   and adds the burst's loss to its link model; the agent's clock runs at the
   given rate (``swarm.agent.Clock``).
 
-Topology ``range`` (links only within radio range as robots move) is a
-simulator feature; live, every robot links to every other and the schedule's
-faults are what cut them.  Resolution is the launcher's loop (``serve`` every
-0.2 s), so a fault lands within about that much of its ``at``.
+The scenario's topology is not a fault: every agent sends its CBBA tables to
+its topology's neighbours -- with ``range`` on a floor, those within radio range
+by the latest poses, as the robots drive (``swarm.agent``) -- and Raft to any
+robot; the schedule's faults cut links on top of that.  Resolution is the
+launcher's loop (``serve`` every 0.2 s), so a fault lands within about that much
+of its ``at``.
 """
 
 from __future__ import annotations
