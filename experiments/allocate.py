@@ -14,8 +14,6 @@ from __future__ import annotations
 import time
 from typing import Any
 
-import numpy as np
-
 from consensus.allocation import Allocation
 from consensus.cbba import GAINS
 from consensus.errors import UsageError
@@ -88,21 +86,3 @@ def _record(
         "conflicts": list(allocation.conflicts),
         "wall_s": wall,
     }
-
-
-def unreachable(fleet: Fleet) -> list[str]:
-    """What a plan on this fleet's floor leaves out for want of a route, as sentences:
-    robots that can reach no task they are able to do, tasks that no able robot can
-    reach (inside an inflated rack, or walled off: ``inf`` travel)."""
-    able, reach = fleet.capability, np.isfinite(fleet.robot_task_distance)
-    out = [
-        f"{robot.id} can reach none of the {int(able[r].sum())} tasks it is able to do"
-        for r, robot in enumerate(fleet.robots)
-        if able[r].any() and not (able[r] & reach[r]).any()
-    ]
-    out += [
-        f"{task.id}: no robot able to do it can reach it"
-        for j, task in enumerate(fleet.tasks)
-        if able[:, j].any() and not (able[:, j] & reach[:, j]).any()
-    ]
-    return out

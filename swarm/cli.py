@@ -122,13 +122,16 @@ def _planned_fleet(scenario: Any, command: str) -> Any:
     """The scenario's fleet priced on its floor (``roadmap_fleet``), after a note on
     stderr for each robot or task the floor leaves without a route: the plan leaves
     them out, and says so rather than silently."""
-    from experiments.allocate import unreachable
-    from swarm.world import roadmap_fleet
+    from swarm.world import roadmap_fleet, unreachable
 
     fleet = roadmap_fleet(scenario)
-    for problem in unreachable(fleet):
-        print(f"swarm {command}: note: {problem} on this floor", file=sys.stderr)
+    _floor_notes(command, unreachable(fleet))
     return fleet
+
+
+def _floor_notes(command: str, problems: list[str]) -> None:
+    for problem in problems:
+        print(f"swarm {command}: note: {problem} on this floor", file=sys.stderr)
 
 
 def _allocate(args: argparse.Namespace) -> int:
@@ -156,6 +159,7 @@ def _sim(args: argparse.Namespace) -> int:
         writable_file(args.trace, "--trace")  # refused before the run, not after it
     scenario = load(args.scenario).streamed(args.until)
     result, summary = simulate(scenario, seed=args.seed, until=args.until, config=config)
+    _floor_notes("sim", summary["unreachable"])
     if args.trace:
         write_trace(result, args.trace)
     if args.json:

@@ -28,7 +28,7 @@ from netsim.sim import SimConfig, SimResult, Simulator
 from netsim.topology import failure_timeout_for, holdoff_for
 from swarm import wire
 from swarm.scenario import Scenario
-from swarm.world import roadmap_fleet
+from swarm.world import roadmap_fleet, unreachable
 
 
 def simulate(
@@ -39,7 +39,8 @@ def simulate(
     faults: FaultSchedule | None = None,
     config: SimConfig | None = None,
 ) -> tuple[SimResult, dict[str, Any]]:
-    """Run the scenario; return the raw result and the JSON summary."""
+    """Run the scenario; return the raw result and the JSON summary (``summary``, and
+    ``unreachable``: what the floor leaves without a route, ``swarm.world.unreachable``)."""
     seed = scenario.seed if seed is None else seed
     until = scenario.duration_s if until is None else until
     if not (math.isfinite(until) and until > 0):
@@ -50,7 +51,7 @@ def simulate(
     began = time.perf_counter()
     result = sim.run()
     wall = time.perf_counter() - began
-    report = summary(result, seed, until, wall)
+    report = {**summary(result, seed, until, wall), "unreachable": unreachable(sim.fleet)}
     if config.ledger is not None:
         report["ledger"] = ledger_summary(sim)
     return result, report

@@ -253,6 +253,24 @@ def roadmap_fleet(scenario: Scenario, roadmap: Roadmap | None = None) -> Fleet:
     )
 
 
+def unreachable(fleet: Fleet) -> list[str]:
+    """What a plan on this fleet's floor leaves out for want of a route, as sentences:
+    robots that can reach no task they are able to do, tasks that no able robot can
+    reach (inside an inflated rack, or walled off: ``inf`` travel)."""
+    able, reach = fleet.capability, np.isfinite(fleet.robot_task_distance)
+    out = [
+        f"{robot.id} can reach none of the {int(able[r].sum())} tasks it is able to do"
+        for r, robot in enumerate(fleet.robots)
+        if able[r].any() and not (able[r] & reach[r]).any()
+    ]
+    out += [
+        f"{task.id}: no robot able to do it can reach it"
+        for j, task in enumerate(fleet.tasks)
+        if able[:, j].any() and not (able[:, j] & reach[:, j]).any()
+    ]
+    return out
+
+
 @dataclass(slots=True, eq=False)
 class _Drive:
     index: int

@@ -659,9 +659,9 @@ def test_travel_is_straight_only_where_straight_lines_are_the_routes_robots_driv
 
 def test_allocate_says_which_robots_and_tasks_the_floor_leaves_without_a_route(capsys, tmp_path):
     """A task inside an inflated rack, a robot inside one: the plan leaves them out
-    (unassigned, nothing planned), and ``swarm allocate`` and ``swarm run --sim`` say
-    so on stderr; the result on stdout is unchanged in form.  The shipped warehouse
-    and the embedded default get no note."""
+    (unassigned, nothing planned), and ``swarm allocate``, ``swarm run --sim`` and
+    ``swarm sim`` say so on stderr (``swarm sim``'s summary lists them too, as
+    ``unreachable``).  The shipped warehouse and the embedded default get no note."""
     text = WAREHOUSE.read_text()
     assert "position = [30.4, 11.1]" in text and "position = [2.0, 2.0]" in text
     racked = tmp_path / "racked.toml"
@@ -680,6 +680,14 @@ def test_allocate_says_which_robots_and_tasks_the_floor_leaves_without_a_route(c
     assert one_json_object(out)["assignment"]["t00"] is None
     assert "swarm run: note: t00: no robot able to do it can reach it on this floor" in err
     assert "swarm run: note: amr-1 can reach none of the" in err and err.count("\n") == 2
-    for command in (("allocate", str(WAREHOUSE), "--json"), ("run", "--sim", "--json")):
+    code, out, err = run(capsys, "sim", str(racked), "--until", "5", "--json")
+    summary = one_json_object(out)
+    assert summary["assignment"]["t00"] is None and len(summary["unreachable"]) == 2
+    assert "swarm sim: note: t00: no robot able to do it can reach it on this floor" in err
+    for command in (
+        ("allocate", str(WAREHOUSE), "--json"),
+        ("run", "--sim", "--json"),
+        ("sim", str(WAREHOUSE), "--until", "5", "--json"),
+    ):
         code, out, err = run(capsys, *command)
         assert code == 0 and err == ""
