@@ -20,6 +20,7 @@ Kinds and their keys (a contract; ``at`` and ``kind`` always)::
     clock_skew  robot, rate            # local clock runs at (1 + rate) x real time
     loss_burst  until, loss; robots = [...] or links = [[src, dst], ...] (default: all links)
     flap        src, dst, period; until (default: until a heal); one_way = false
+    lie         robot, lie = grab|frame|from_the_future; until (default: for good)
 
 Semantics.  ``groups``: a message from a robot in one group to a robot in
 another is cut; with ``one_way`` only from an earlier group to a later one;
@@ -33,6 +34,9 @@ Partitions add up until a heal.  A flap cuts its link during
 [at + 2k period, at + (2k+1) period) and leaves it up in between.  A crash
 clears a pause; pausing a crashed robot, restarting a live one or resuming an
 unpaused one does nothing.  Overlapping loss bursts combine independently.
+A ``lie`` makes the robot's CBBA tables false on the wire from ``at`` to
+``until`` (``netsim.lies``); a heal does not end it, a later lie of the same
+robot replaces it, and it is no network fault (``quiet`` ignores it).
 ``Cuts.blocked`` covers partitions and flaps only; down and paused robots are
 reported separately (the simulator decides what they do with messages).
 
@@ -52,6 +56,7 @@ from typing import Any
 import numpy
 
 from consensus.errors import UsageError
+from netsim.lies import LIES
 from netsim.links import expect_number, expect_probability
 
 Pair = tuple[str, str]
@@ -66,6 +71,7 @@ FAULT_KEYS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "clock_skew": (("robot", "rate"), ()),
     "loss_burst": (("until", "loss"), ("robots", "links")),
     "flap": (("src", "dst", "period"), ("until", "one_way")),
+    "lie": (("robot", "lie"), ("until",)),
 }
 """kind -> (required keys, optional keys), besides ``at`` and ``kind``."""
 
@@ -73,7 +79,10 @@ ALL_KINDS: frozenset[str] = frozenset(FAULT_KEYS)
 RANDOM_KINDS: frozenset[str] = frozenset(
     {"partition", "crash", "pause", "clock_skew", "loss_burst", "flap"}
 )
-"""The disruptions ``random_schedule`` draws; it adds their heals itself."""
+"""The disruptions ``random_schedule`` draws by default; it adds their heals itself."""
+DRAWABLE_KINDS: frozenset[str] = RANDOM_KINDS | {"lie"}
+"""What ``random_schedule`` can draw when asked: lies only on request (``swarm faults
+--lies``), so the default schedules, and every seed's run, stay what they were."""
 SHAPES: dict[str, int] = {"isolate_one": 2, "minority_majority": 3, "bridge": 3, "ring": 4}
 """Partition shape -> the fewest robots it needs."""
 
@@ -96,6 +105,7 @@ class Fault:
     dst: str | None = None
     robots: tuple[str, ...] = ()
     links: tuple[Pair, ...] = ()
+    lie: str | None = None
     cuts: frozenset[Pair] = frozenset()
     """Directed pairs a partition cuts, or a flap cuts while down (derived, not configured)."""
 
@@ -187,6 +197,7 @@ class Cuts:
     paused: frozenset[str] = frozenset()
     clock_rates: tuple[tuple[str, float], ...] = ()
     loss_bursts: tuple[Fault, ...] = ()
+    lies: tuple[Fault, ...] = ()
 
     def blocked(self, src: str, dst: str) -> bool:
         """Whether a partition or a flap cuts ``src -> dst`` now."""
@@ -213,6 +224,11 @@ class Cuts:
                 survive *= 1.0 - (burst.loss or 0.0)
         return 1.0 - survive
 
+    def lie_of(self, robot: str) -> str | None:
+        """The lie ``robot`` tells now (the latest in force), or None."""
+        told = [f.lie for f in self.lies if f.robot == robot and f.active(self.at)]
+        return told[-1] if told else None
+
     @property
     def quiet(self) -> bool:
         """No partition, flap, pause or loss burst in force (robots may be down, clocks drift)."""
@@ -226,6 +242,10 @@ class Cuts:
     def _bursts(self) -> tuple[Fault, ...]:
         return tuple(b for b in self.loss_bursts if b.active(self.at))
 
+    @property
+    def _told(self) -> tuple[Fault, ...]:
+        return tuple(f for f in self.lies if f.active(self.at))
+
     def signature(self) -> tuple[Any, ...]:
         """Everything but the time and flap phases: equal signatures, same faults."""
         rates = tuple((r, rate) for r, rate in self.clock_rates if rate != 0.0)
@@ -236,6 +256,7 @@ class Cuts:
             self.paused,
             rates,
             self._bursts,
+            self._told,
         )
 
 
@@ -252,7 +273,7 @@ class FaultState:
             raise UsageError(f"fault.at: {fault.at} is before the last fault applied")
         self._last_at = fault.at
         now = replace(self._cuts, at=fault.at)
-        now = replace(now, flaps=now._active_flaps, loss_bursts=now._bursts)
+        now = replace(now, flaps=now._active_flaps, loss_bursts=now._bursts, lies=now._told)
         self._cuts = _APPLIERS[fault.kind](now, fault)
 
     def at(self, now: float) -> Cuts:
@@ -280,6 +301,7 @@ _APPLIERS: dict[str, Callable[[Cuts, Fault], Cuts]] = {
     "clock_skew": _set_rate,
     "loss_burst": lambda c, f: replace(c, loss_bursts=(*c.loss_bursts, f)),
     "flap": lambda c, f: replace(c, flaps=(*c.flaps, f)),
+    "lie": lambda c, f: replace(c, lies=(*(x for x in c.lies if x.robot != f.robot), f)),
 }
 
 
@@ -501,7 +523,15 @@ _FIELD_PARSERS: dict[str, Callable[[_Entry], dict[str, Any]]] = {
     "clock_skew": _clock_skew,
     "loss_burst": _loss_burst,
     "flap": _flap,
+    "lie": lambda entry: {"robot": entry.robot(), "lie": _lie(entry), "until": entry.until()},
 }
+
+
+def _lie(entry: _Entry) -> str:
+    lie = entry.table["lie"]
+    if lie not in LIES:
+        raise UsageError(f"{entry.here('lie')}: expected one of {'|'.join(LIES)}, got {lie!r}")
+    return str(lie)
 
 
 def random_schedule(
@@ -552,8 +582,8 @@ def _random_options(
         raise UsageError(f"heal_by: expected at most the horizon ({horizon:g}), got {heal_by:g}")
     if type(max_faults) is not int or max_faults < 0:
         raise UsageError(f"max_faults: expected an integer >= 0, got {max_faults!r}")
-    for kind in sorted(set(kinds) - RANDOM_KINDS):
-        expected = "|".join(sorted(RANDOM_KINDS))
+    for kind in sorted(set(kinds) - DRAWABLE_KINDS):
+        expected = "|".join(sorted(DRAWABLE_KINDS))
         raise UsageError(f"kinds: expected a subset of {expected}, got {kind!r}")
     return heal_by
 
@@ -624,4 +654,8 @@ _RANDOM: dict[str, Callable[[tuple[str, ...], Rng, float, float], Entries]] = {
     "clock_skew": _random_clock_skew,
     "loss_burst": _random_loss_burst,
     "flap": _random_flap,
+    "lie": lambda robots, rng, start, end: [
+        {"at": start, "kind": "lie", "robot": _pick(robots, rng)[0], "until": end}
+        | {"lie": LIES[int(rng.integers(len(LIES)))]}
+    ],
 }

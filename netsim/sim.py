@@ -27,7 +27,9 @@ reaches when ``AsyncConfig.repair_fanout`` limits them.  Events:
   acknowledgement with it.  Scheduled after each step of the robot from its
   ``poll_due`` on its own clock; a poll that finds nothing due (the clock's rate
   changed, the change went out at a tick) does nothing and is rescheduled.
-* ``fault``: the schedule's next fault is applied (``netsim.faults``).
+* ``fault``: the schedule's next fault is applied (``netsim.faults``); while a
+  ``lie`` is in force, the lying robot's every CBBA table is rewritten
+  (``netsim.lies.tell``) just before it is encoded -- its core stays honest.
 
 Robots see only their local clock: virtual time scaled by their clock rate
 (``clock_skew``).  A crashed robot loses all its state and receives nothing; a
@@ -107,6 +109,7 @@ from consensus.messages import BidTable
 from consensus.robot import NodeConfig, RobotNode
 from netsim.faults import Fault, FaultSchedule, FaultState
 from netsim.invariants import ExecutionChecker, RaftChecker
+from netsim.lies import tell
 from netsim.links import LinkModel, Network
 from netsim.storage import MemoryStorage
 from netsim.topology import RepairRotation
@@ -235,6 +238,8 @@ class Simulator:
         """Per sender: receiver -> its ``netsim.links.Link`` (the network's own object)."""
         self._links_quiet = True
         """No partition, flap or loss burst in the fault state: no link is cut or lossier."""
+        self._lies = False
+        """A ``lie`` fault is (or was, until its ``until``) in the fault state."""
         self._every_message = config.ledger is not None or core_factory is not None
         self.started_at = [0.0] * fleet.n_robots
         """Virtual time each robot's current incarnation started."""
@@ -470,6 +475,7 @@ class Simulator:
         self.faults.apply(fault)
         cuts = self.faults.at(self.now)
         self._links_quiet = not (cuts.partition_cuts or cuts.flaps or cuts.loss_bursts)
+        self._lies = bool(cuts.lies)
         name = fault.kind
         ids = {"robot": self.fleet.robot_index.get(fault.robot or "", -1)}
         robot = ids["robot"]
@@ -534,7 +540,11 @@ class Simulator:
             self._transmit(robot, dst, self.encode(msg), cuts)
         if out.broadcast is None:
             return
-        frame = self.encode(out.broadcast)
+        table = out.broadcast
+        lie = self.faults.at(self.now).lie_of(src) if self._lies else None
+        if lie is not None:  # the robot's core is honest; what it sends is not
+            table = tell(lie, table, self.fleet.n_robots)
+        frame = self.encode(table)
         targets = self.neighbours[robot]
         if out.repair:
             targets = self.rotations[robot].targets(targets)
@@ -720,6 +730,8 @@ def _fault_fields(fault: Fault) -> dict[str, Any]:
         fields["groups"] = [list(g) for g in fault.groups]
     if fault.one_way:
         fields["one_way"] = True
+    if fault.lie is not None:
+        fields.update(lie=fault.lie, until=fault.until)
     return fields
 
 

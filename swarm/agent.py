@@ -64,6 +64,7 @@ from consensus.errors import PeerError
 from consensus.fleet import Fleet, Task, with_slots
 from consensus.messages import KIND_OF, BidTable
 from consensus.robot import NodeConfig, RobotNode
+from netsim.lies import LIES, tell
 from netsim.sim import default_voters
 from netsim.topology import RepairRotation, holdoff_for, in_range, is_full_mesh
 from swarm import wire
@@ -139,6 +140,8 @@ class Agent:
             run / "status" / f"{robot_id}.json",
         )
         self.net_reread_at = 0.0
+        self.lie: str | None = None
+        """The lie this robot tells in CBBA (a scheduled ``lie`` fault), or None."""
         self.transport = Transport(
             robot_id,
             self._endpoint(),
@@ -319,6 +322,11 @@ class Agent:
         extra = {b: float(p) for a, b, p in net.get("extra_loss", []) if a == self.id}
         self.transport.set_model(model if loss is None else replace(model, loss=float(loss)), extra)
         self.clock.set_rate(1.0 + float(net.get("clock_skew", {}).get(self.id, 0.0)))
+        lie = net.get("lies", {}).get(self.id)
+        lie = lie if lie in LIES else None  # the launcher writes only valid ones
+        if lie != self.lie:
+            self.lie = lie
+            self.record("lying", lie=lie)
         if net.get("estop"):
             self.perform(self.node.emergency_stop("launcher", now))
 
@@ -396,7 +404,10 @@ class Agent:
             targets = self.repairs.targets(targets)
         elif named is not None:
             targets = self.repairs.narrowed(targets, [self.fleet.robots[k].id for k in named])
-        self.transport.broadcast(targets, wire.encode(broadcasts[-1].broadcast))
+        table = broadcasts[-1].broadcast
+        if self.lie is not None:  # a lie fault: the core is honest, what it sends is not
+            table = tell(self.lie, table, self.fleet.n_robots)
+        self.transport.broadcast(targets, wire.encode(table))
 
     def record(self, event: str, **fields: Any) -> None:
         line = {"t": round(time.time() - self.epoch, 6), "robot": self.id, "event": event, **fields}

@@ -41,7 +41,7 @@ from consensus.ledger import LedgerBugs
 from consensus.raft import PlantedBugs
 from consensus.robot import NodeConfig
 from experiments.fleets import generated_fleet
-from netsim.faults import random_schedule
+from netsim.faults import DRAWABLE_KINDS, RANDOM_KINDS, random_schedule
 from netsim.invariants import Violation
 from netsim.links import LinkModel
 from netsim.sim import SimConfig, SimResult, Simulator
@@ -78,7 +78,9 @@ def node_config(plant: str | None) -> NodeConfig:
     return replace(config, bugs=LedgerBugs(**{flag: True}))
 
 
-def build(seed: int, plant: str | None = None) -> Simulator:
+def build(seed: int, plant: str | None = None, lies: bool = False) -> Simulator:
+    """Seed ``seed``'s run; ``lies``: its random schedule may also make robots lie in
+    CBBA (``netsim.lies``), which changes every draw after the first fault's."""
     rng = np.random.default_rng([seed, 0xFA17])
     fleet = generated_fleet(seed, ROBOTS, TASKS, "loose")
     link = LinkModel.from_config(
@@ -89,7 +91,9 @@ def build(seed: int, plant: str | None = None) -> Simulator:
             "reorder": float(rng.uniform(0, 0.1)),
         }
     )
-    faults = random_schedule([r.id for r in fleet.robots], rng, HORIZON_S, heal_by=HEAL_BY_S)
+    kinds = DRAWABLE_KINDS if lies else RANDOM_KINDS
+    robots = [r.id for r in fleet.robots]
+    faults = random_schedule(robots, rng, HORIZON_S, heal_by=HEAL_BY_S, kinds=kinds)
     config = SimConfig(until=HORIZON_S, ledger=node_config(plant), check=True)
     graph = nx.complete_graph(ROBOTS)
     return Simulator(
@@ -105,8 +109,8 @@ def build(seed: int, plant: str | None = None) -> Simulator:
     )
 
 
-def run_seed(seed: int, plant: str | None = None) -> Outcome:
-    sim = build(seed, plant)
+def run_seed(seed: int, plant: str | None = None, lies: bool = False) -> Outcome:
+    sim = build(seed, plant, lies)
     try:
         result: SimResult = sim.run()
     except Violation as exc:  # the run stops at the violation: count what it did so far
@@ -118,13 +122,15 @@ def _completed(trace: Sequence[Mapping[str, Any]]) -> int:
     return sum(1 for e in trace if e["event"] == "task_completed")
 
 
-def _run_one(args: tuple[int, str | None]) -> Outcome:
+def _run_one(args: tuple[int, str | None, bool]) -> Outcome:
     return run_seed(*args)
 
 
-def campaign(seeds: range, plant: str | None, workers: int | None) -> dict[str, Any]:
+def campaign(
+    seeds: range, plant: str | None, workers: int | None, lies: bool = False
+) -> dict[str, Any]:
     began = time.perf_counter()
-    jobs = [(s, plant) for s in seeds]
+    jobs = [(s, plant, lies) for s in seeds]
     if workers is not None and workers < 1:
         raise UsageError(f"--workers: expected a positive count, got {workers}")
     workers = workers or os.cpu_count() or 1
@@ -138,6 +144,7 @@ def campaign(seeds: range, plant: str | None, workers: int | None) -> dict[str, 
         "seeds": len(outcomes),
         "first_seed": seeds.start,
         "plant": plant,
+        "lies": lies,
         "violations": len(failures),
         "failures": [
             {
@@ -145,7 +152,8 @@ def campaign(seeds: range, plant: str | None, workers: int | None) -> dict[str, 
                 "property": o.violation,
                 "detail": o.detail,
                 "replay": f"swarm faults --sim --seed {o.seed} --seeds 1"
-                + (f" --plant {plant}" if plant else ""),
+                + (f" --plant {plant}" if plant else "")
+                + (" --lies" if lies else ""),
             }
             for o in failures
         ],

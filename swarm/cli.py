@@ -81,6 +81,12 @@ def _parser() -> argparse.ArgumentParser:
         "--seed", type=int, default=None, help="first seed (default 0; alone: replay it)"
     )
     faults.add_argument("--plant", default=None, help="sim, test only: turn on a planted bug")
+    faults.add_argument(
+        "--lies",
+        action="store_true",
+        default=None,  # None when absent, so --live can refuse it (``_only_with``)
+        help="sim: schedules may also make robots lie in CBBA",
+    )
     faults.add_argument("--workers", type=int, default=None, help="sim: worker processes")
     faults.add_argument("--trace", default=None, help="sim, with one seed: write its trace")
     faults.add_argument("--scenario", default=None, help="live: scenario (default: embedded)")
@@ -197,14 +203,15 @@ def _faults(args: argparse.Namespace) -> int:
         if args.seeds != 1:
             raise UsageError("--trace: give it with --seeds 1 (one replayed seed)")
         writable_file(args.trace, "--trace")
-        sim = build(args.seed, args.plant)
+        sim = build(args.seed, args.plant, bool(args.lies))
         try:
             sim.run()  # the trace ends with the replicas' applied logs
         except Violation:  # the campaign below reports it; the trace up to it matters,
             sim.trace.extend(sim.applied_logs())  # with the logs as they stood then
         write_trace(sim.trace, args.trace)
         print(f"trace of seed {args.seed}: {args.trace} ({len(sim.trace)} events)")
-    report = campaign(range(args.seed, args.seed + args.seeds), args.plant, args.workers)
+    seeds = range(args.seed, args.seed + args.seeds)
+    report = campaign(seeds, args.plant, args.workers, bool(args.lies))
     if args.json:
         print(json.dumps(report))
     else:
@@ -213,6 +220,7 @@ def _faults(args: argparse.Namespace) -> int:
             f"violations, {report['tasks_completed']} tasks completed, "
             f"{report['events']} events, {report['wall_s']:.1f} s"
             + (f" (planted bug: {report['plant']})" if report["plant"] else "")
+            + (" (robots may lie)" if report["lies"] else "")
         )
         for failure in report["failures"][:20]:
             print(f"  seed {failure['seed']}: {failure['property']}: {failure['detail']}")
@@ -473,7 +481,7 @@ def _read_scenario(path: str | None) -> tuple[Any, str]:
 def _faults_live(args: argparse.Namespace) -> int:
     from swarm.live_campaign import DEFAULT_DURATION_S, DEFAULT_SEEDS, LiveOutcome, live_campaign
 
-    _only_with(args, ("plant", "workers", "trace"), "--sim")
+    _only_with(args, ("plant", "workers", "trace", "lies"), "--sim")
     duration = _seconds_of_run(DEFAULT_DURATION_S if args.duration is None else args.duration)
     scenario, text = _read_scenario(args.scenario)
     replay = " ".join(

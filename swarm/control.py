@@ -230,6 +230,7 @@ class Control:
             "blocked": sorted(list(p) for p in blocked),
             "extra_loss": self.scheduled.get("extra_loss", []),
             "clock_skew": self.scheduled.get("clock_rate", {}),
+            "lies": self.scheduled.get("lies", {}),
         }
         write_whole(self.run / "net.json", json.dumps(net))
 

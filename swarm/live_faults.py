@@ -15,7 +15,8 @@ fault when its ``at`` comes (wall seconds since the shared epoch) and, on every
   ``clock_skew`` -- becomes ``net()``, which the launcher merges into
   ``RUN/net.json`` for the agents: the transport drops frames to a cut peer
   and adds the burst's loss to its link model; the agent's clock runs at the
-  given rate (``swarm.agent.Clock``).
+  given rate (``swarm.agent.Clock``); a robot told to ``lie`` rewrites its CBBA
+  tables as it sends them (``netsim.lies``).
 
 The scenario's topology is not a fault: every agent sends its CBBA tables to
 its topology's neighbours -- with ``range`` on a floor, those within radio range
@@ -69,8 +70,10 @@ class LiveFaults:
         pairs = [(a, b) for a in robots for b in robots if a != b]
         loss = [[a, b, round(p, 6)] for a, b in pairs if (p := cuts.extra_loss(a, b)) > 0]
         rates = {r: rate for r, rate in cuts.clock_rates if rate != 0.0}
+        lies = {r: lie for r in robots if (lie := cuts.lie_of(r)) is not None}
         return {
             "blocked": sorted([a, b] for a, b in pairs if cuts.blocked(a, b)),
             "extra_loss": loss,
             "clock_rate": rates,
+            "lies": lies,
         }

@@ -15,6 +15,7 @@ from consensus.ledger import Ledger
 from consensus.ledger_commands import AddTask, TaskSpec
 from consensus.messages import BidTable
 from consensus.robot import EStop
+from netsim.lies import HUGE_BID
 from netsim.topology import RepairRotation
 from swarm import wire
 from swarm.agent import Agent, Clock
@@ -84,7 +85,8 @@ def sending_agent(n_peers: int, fanout: int) -> tuple[Agent, Transport, list[str
     agent.transport = transport = Transport()
     agent.neighbours = ids[1:]
     agent.repairs = RepairRotation(fanout, np.random.default_rng(0))
-    agent.fleet = SimpleNamespace(robots=[SimpleNamespace(id=i) for i in ids])
+    agent.fleet = SimpleNamespace(robots=[SimpleNamespace(id=i) for i in ids], n_robots=len(ids))
+    agent.lie = None
     return agent, transport, ids
 
 
@@ -185,3 +187,21 @@ def test_on_a_range_topology_the_neighbours_follow_the_poses():
     agent.world.positions["r0"] = (100.0, 100.0)
     agent.follow_range()
     assert agent.neighbours == ["r1", "r2"] and len(events) == 2
+
+
+def test_a_lying_agent_sends_its_table_rewritten_and_its_core_keeps_the_truth():
+    """A scheduled ``lie`` (``net.json`` ``lies``) rewrites the one table a batch
+    sends, as the simulator does (``netsim.lies.tell``); the core's table is not
+    touched, and without the lie the truth goes out."""
+    truth = BidTable(sender=0, winning_bids=(1.0,), winners=(0,), timestamps=(1.0,) * 3)
+    agent, transport, ids = sending_agent(2, 4)
+    agent.lie = "frame"
+    agent.perform_all([Output(broadcast=truth)])
+    sent = {to: wire.decode(frame) for to, frame in transport.sent}
+    assert set(sent) == {"r1", "r2"}
+    assert all(t.winners == (2,) and t.winning_bids == (HUGE_BID,) for t in sent.values())
+    assert truth.winners == (0,)
+    transport.sent.clear()
+    agent.lie = None
+    agent.perform_all([Output(broadcast=truth)])
+    assert {wire.decode(frame) for _, frame in transport.sent} == {truth}

@@ -55,6 +55,7 @@ EVERY_KIND = [
     {"at": 12.0, "kind": "flap", "src": "r0", "dst": "r4", "period": 0.5, "until": 16.0},
     {"at": 13.0, "kind": "resume", "robot": "r1"},
     {"at": 15.0, "kind": "restart", "robot": "r3"},
+    {"at": 16.0, "kind": "lie", "robot": "r4", "lie": "grab", "until": 18.0},
     {"at": 20.0, "kind": "heal"},
 ]
 
@@ -85,12 +86,12 @@ PARTITION = {"at": 1, "kind": "partition"}
 ERRORS = [
     (
         {"at": 0, "kind": "explode"},
-        "faults[0].kind: expected one of clock_skew|crash|flap|heal|loss_burst|partition|pause|"
-        "restart|resume, got 'explode'",
+        "faults[0].kind: expected one of clock_skew|crash|flap|heal|lie|loss_burst|partition|"
+        "pause|restart|resume, got 'explode'",
     ),
     (
         {"at": 0},
-        "faults[0].kind: expected one of clock_skew|crash|flap|heal|loss_burst|"
+        "faults[0].kind: expected one of clock_skew|crash|flap|heal|lie|loss_burst|"
         "partition|pause|restart|resume, got None",
     ),
     ("crash", "faults[0]: expected a table with at and kind, got 'crash'"),
@@ -200,6 +201,12 @@ ERRORS = [
         {"at": 1, "kind": "flap", "src": "r0", "dst": "r1", "period": 1, "until": 0.5},
         "faults[0].until: expected a time after at (1), got 0.5",
     ),
+    (
+        {"at": 1, "kind": "lie", "robot": "r0", "lie": "boast"},
+        "faults[0].lie: expected one of frame|from_the_future|grab, got 'boast'",
+    ),
+    ({"at": 1, "kind": "lie", "robot": "r0"}, "faults[0].lie: missing (required for kind 'lie')"),
+    ({"at": 1, "kind": "lie", "robot": "r9", "lie": "grab"}, "faults[0].robot: unknown robot 'r9'"),
 ]
 
 
@@ -447,7 +454,11 @@ def test_random_schedules_are_deterministic_and_use_only_the_kinds_asked() -> No
     assert kinds == {"crash", "restart"}
     assert all(draw(seed, heal_by=10.0).last_heal_at <= 10.0 for seed in range(20))
     kinds = {f.kind for seed in range(50) for f in draw(seed, max_faults=10).faults}
-    assert kinds == ALL_KINDS
+    assert kinds == ALL_KINDS - {"lie"}, "lies only when asked"
+    asked = RANDOM_KINDS | {"lie"}
+    lies = [f for s in range(30) for f in draw(s, kinds=asked, max_faults=10).faults]
+    assert {f.lie for f in lies if f.kind == "lie"} == {"grab", "frame", "from_the_future"}
+    assert all(f.until is not None and f.until <= 42.0 for f in lies if f.kind == "lie")
 
 
 RANDOM_ERRORS = [
@@ -456,7 +467,8 @@ RANDOM_ERRORS = [
     ({"max_faults": -1}, "max_faults: expected an integer >= 0, got -1"),
     (
         {"kinds": {"heal"}},
-        "kinds: expected a subset of clock_skew|crash|flap|loss_burst|partition|pause, got 'heal'",
+        "kinds: expected a subset of clock_skew|crash|flap|lie|loss_burst|partition|pause, "
+        "got 'heal'",
     ),
 ]
 
@@ -483,3 +495,21 @@ def test_a_directly_built_fault_checks_its_kind_and_time() -> None:
         Fault(at=1.0, kind="explode")
     with pytest.raises(UsageError, match=r"^fault\.at: expected a finite number >= 0, got -2$"):
         Fault(at=-2, kind="heal")
+
+
+def test_a_lie_is_in_force_from_at_to_until_whatever_the_heals():
+    """One lie per robot at a time (the later replaces the earlier), untouched by a
+    heal, and no network fault: ``quiet`` ignores it, but ``last_heal_at`` counts its
+    end as a change."""
+    plan = schedule(
+        {"at": 2.0, "kind": "lie", "robot": "r1", "lie": "grab", "until": 9.0},
+        {"at": 3.0, "kind": "heal"},
+        {"at": 4.0, "kind": "lie", "robot": "r1", "lie": "frame"},
+        {"at": 5.0, "kind": "lie", "robot": "r2", "lie": "from_the_future", "until": 6.0},
+    )
+    told = {t: (state_at(plan, t).lie_of("r1"), state_at(plan, t).lie_of("r2")) for t in range(8)}
+    assert told[1] == (None, None) and told[2] == told[3] == ("grab", None)
+    assert told[4] == ("frame", None) and told[5] == ("frame", "from_the_future")
+    assert told[6] == told[7] == ("frame", None)
+    assert state_at(plan, 5.0).quiet
+    assert plan.last_heal_at == 6.0

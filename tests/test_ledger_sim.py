@@ -152,6 +152,38 @@ def test_a_thousand_random_fault_schedules_without_a_violation():
     assert done.returncode == 0
 
 
+@pytest.mark.slow
+def test_random_schedules_with_lying_robots_without_a_violation():
+    """``swarm faults --sim --lies``: schedules may also make a robot lie in CBBA
+    (``netsim.lies``).  300 seeds, 0 violations (1,000 took 116 s with 0), and lies
+    were in the schedules; the default schedules have none."""
+    argv = [sys.executable, "-m", "swarm.cli", "faults", "--sim", "--seeds", "300", "--lies"]
+    done = subprocess.run(
+        [*argv, "--json"], capture_output=True, text=True, timeout=900, check=False
+    )
+    report = json.loads(done.stdout)
+    assert (report["seeds"], report["lies"], done.returncode) == (300, True, 0)
+    assert report["violations"] == 0, report["failures"][:5]
+    lying = [
+        s for s in range(300) if any(f.kind == "lie" for f in build(s, lies=True).schedule.faults)
+    ]
+    assert len(lying) > 50
+    assert not any(f.kind == "lie" for s in range(50) for f in build(s).schedule.faults)
+
+
+def test_a_lying_seeds_replay_names_the_lies(capsys):
+    """Seed 160 with lies and the ledger's open check planted away double-completes a
+    task (of seeds 0-199: 160 and 181; without lies 113 and 181): its replay command
+    carries ``--lies`` and reruns it."""
+    bug = "claim_without_open_check"
+    report = campaign(range(160, 161), bug, workers=1, lies=True)
+    (failure,) = report["failures"]
+    assert failure["replay"].endswith("--lies")
+    assert main([*failure["replay"].split()[1:], "--json"]) == 1
+    assert json.loads(capsys.readouterr().out)["failures"][0]["detail"] == failure["detail"]
+    assert run_seed(160, bug).violation is None, "the same seed without lies"
+
+
 def test_a_failing_seeds_replay_command_reruns_that_seed_alone(capsys):
     """The campaign's ``replay`` for a failure is a command line that reruns exactly
     that seed (one seed, the same violation), and the failing seed still counts the

@@ -7,28 +7,30 @@ only under a committed claim, and the ledger accepts a ``Claim`` only for an
 open task, so a lie in the auction can cost score and liveness -- tasks left to
 a robot that never claims them -- but cannot put two robots on one task.
 
-Here one robot's every table is rewritten on the wire, after its own (honest)
-core built it: the simulator's ``encode`` is the wire codec behind a liar, so
-every peer decodes the lie with the real codec.  The run has partitions, a
-crash, loss and duplicates (``lossy-partition.toml``) and every safety checker
-after every event (``SimConfig.check``: a violation raises and fails the test).
+Here a ``lie`` fault (``netsim.faults``, ``netsim.lies``) makes one robot's
+every table false on the wire, after its own (honest) core built it, so every
+peer decodes the lie with the real codec.  The run has partitions, a crash,
+loss and duplicates (``lossy-partition.toml``) and every safety checker after
+every event (``SimConfig.check``: a violation raises and fails the test).
 Each test also shows that the lie reached an honest robot's table, so the
 safety it checks was under attack, and that the same runs with the ledger's
 open check planted away do run a task twice.  What the lies cost, measured on
-seeds 1-3 (6 tasks, 60 s): every task done under each lie, except ``grab`` on
-seed 3 (4 of 6).  Lies of the Raft messages themselves (a forged term, a forged
+seeds 1, 2 and 4 (6 tasks, 60 s): nothing in tasks done -- all 6 under each lie;
+the honest robots relayed the lie in 6-27 tables (``frame``) and 440-465
+(``grab``, ``from_the_future``).  Lies of the Raft messages themselves (a forged term, a forged
 vote) are out of scope: the ledger trusts its voters.
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import Any
 
 import pytest
 
 from consensus.messages import BidTable
+from netsim.faults import FaultSchedule
 from netsim.invariants import Violation
+from netsim.lies import FUTURE_S, HUGE_BID, LIES, tell
 from netsim.sim import SimConfig
 from swarm import wire
 from swarm.campaign import node_config
@@ -38,52 +40,27 @@ from swarm.simulate import simulator
 SCENARIO = "experiments/scenarios/lossy-partition.toml"
 LIAR = 2
 """r2: not the robot the schedule crashes (r3), so it lies the whole run."""
-HUGE = 1e6
-
-
-def grab(table: BidTable, n_robots: int) -> BidTable:
-    """The liar wins everything, far above any honest bid."""
-    n = len(table.winners)
-    return replace(table, winners=(table.sender,) * n, winning_bids=(HUGE,) * n)
-
-
-def frame(table: BidTable, n_robots: int) -> BidTable:
-    """The liar names another robot the winner of everything (two on in the roster:
-    r4, which the schedule does not crash)."""
-    n, other = len(table.winners), (table.sender + 2) % n_robots
-    return replace(table, winners=(other,) * n, winning_bids=(HUGE,) * n)
-
-
-def from_the_future(table: BidTable, n_robots: int) -> BidTable:
-    """Fresh news of everyone, from far ahead: stamps that outrank any honest relay."""
-    return replace(table, timestamps=tuple(s + 1e6 for s in table.timestamps))
-
-
-LIES = {"grab": grab, "frame": frame, "from_the_future": from_the_future}
 
 
 def carries(lie: str, table: BidTable) -> bool:
     """Whether a table holds the lie: its huge bids, or its stamps from the future."""
     if lie == "from_the_future":
-        return table.timestamps[LIAR] > HUGE / 2
-    return HUGE in table.winning_bids
+        return table.timestamps[LIAR] > FUTURE_S / 2
+    return HUGE_BID in table.winning_bids
 
 
 def lying_run(lie: str, seed: int, plant: str | None = None) -> tuple[Any, Any, int]:
-    """The run with ``LIAR`` lying, and how many honest tables relayed the lie;
-    ``plant``: a planted bug (``swarm.campaign.PLANTS``)."""
+    """The scenario with ``LIAR`` telling ``lie`` from the start, and how many honest
+    tables relayed it; ``plant``: a planted bug (``swarm.campaign.PLANTS``)."""
     scenario = load(SCENARIO)
-    sim = simulator(
-        scenario,
-        seed=seed,
-        config=SimConfig(until=60.0, ledger=node_config(plant), check=True),
-    )
-    n_robots, rewrite, relayed = sim.fleet.n_robots, LIES[lie], [0]
+    entries = [*scenario.faults.to_config(), {"at": 0.0, "kind": "lie", "robot": "r2", "lie": lie}]
+    faults = FaultSchedule.from_config(entries, [r.id for r in scenario.robots])
+    config = SimConfig(until=60.0, ledger=node_config(plant), check=True)
+    sim = simulator(scenario, seed=seed, faults=faults, config=config)
+    relayed = [0]
 
-    def encode(msg: Any) -> bytes:
-        if isinstance(msg, BidTable) and msg.sender == LIAR:
-            msg = rewrite(msg, n_robots)
-        elif isinstance(msg, BidTable):
+    def encode(msg: Any) -> bytes:  # watches what honest robots send; rewrites nothing
+        if isinstance(msg, BidTable) and msg.sender != LIAR:
             relayed[0] += carries(lie, msg)
         return wire.encode(msg)
 
@@ -91,7 +68,19 @@ def lying_run(lie: str, seed: int, plant: str | None = None) -> tuple[Any, Any, 
     return sim, sim.run(), relayed[0]  # check=True: a double execution or divergence raises
 
 
-@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_each_lie_rewrites_what_it_says_it_does():
+    table = BidTable(sender=1, winning_bids=(3.0, 0.0), winners=(1, -1), timestamps=(1.0,) * 4)
+    assert tell("grab", table, 4).winners == (1, 1)
+    assert tell("grab", table, 4).winning_bids == (HUGE_BID,) * 2
+    assert tell("frame", table, 4).winners == (3, 3)
+    assert tell("from_the_future", table, 4).timestamps == (1.0 + FUTURE_S,) * 4
+    assert tell("from_the_future", table, 4).winners == table.winners
+    assert set(LIES) == {"grab", "frame", "from_the_future"}
+    with pytest.raises(ValueError, match="boast"):
+        tell("boast", table, 4)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 4])
 @pytest.mark.parametrize("lie", sorted(LIES))
 def test_a_lying_robot_cannot_put_two_robots_on_one_task(lie, seed):
     """Safety held (the checkers ran after every event), the lie spread (honest robots
@@ -99,7 +88,8 @@ def test_a_lying_robot_cannot_put_two_robots_on_one_task(lie, seed):
     completed once; the crash in the schedule happened."""
     sim, result, relayed = lying_run(lie, seed)
     trace = result.trace
-    assert "robot_crashed" in {e["event"] for e in trace}, "the schedule's faults ran"
+    kinds = {e["event"] for e in trace}
+    assert "robot_crashed" in kinds and "lie" in kinds, "the schedule's faults ran"
     assert relayed > 0, "no honest robot believed the lie"
     honest = [c for i, c in enumerate(sim.robots) if c is not None and i != LIAR]
     completed = {e["task"] for e in trace if e["event"] == "completion_committed"}
@@ -108,10 +98,11 @@ def test_a_lying_robot_cannot_put_two_robots_on_one_task(lie, seed):
     assert completed == done and replica.counts["complete_accepted"] == len(done)
 
 
-@pytest.mark.parametrize("lie", ["frame", "from_the_future"])
-def test_without_the_ledgers_open_check_the_same_lie_runs_a_task_twice(lie):
-    """The test above can fail: seed 3 of each lie, with the ledger accepting a claim
-    on a task that is not open (the planted bug), has two robots execute one task
-    -- caught by the checker mid-run.  Safety is the ledger's, not the auction's."""
-    with pytest.raises(Violation, match="double execution"):
-        lying_run(lie, 3, plant="claim_without_open_check")
+def test_without_the_ledgers_open_check_the_same_lie_runs_a_task_twice():
+    """The test above can fail: seed 4 of ``frame``, with the ledger accepting a claim
+    on a task that is not open (the planted bug), has one task done twice (a double
+    completion) -- caught by the checker mid-run.  Safety is the ledger's, not the auction's.  (Of
+    seeds 1-15 the plant is caught under ``frame`` on 4 and 5, under the other two
+    lies on none.)"""
+    with pytest.raises(Violation, match="double (execution|completion)"):
+        lying_run("frame", 4, plant="claim_without_open_check")

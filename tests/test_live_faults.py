@@ -60,7 +60,19 @@ def test_partitions_one_way_cuts_and_heal_become_blocked_pairs():
     live.step(1.0)
     assert live.net()["blocked"] == [["r0", "r1"], ["r0", "r2"]]
     live.step(2.0)
-    assert live.net() == {"blocked": [], "extra_loss": [], "clock_rate": {}}
+    assert live.net() == {"blocked": [], "extra_loss": [], "clock_rate": {}, "lies": {}}
+
+
+def test_a_lie_reaches_net_json_for_its_window():
+    live = player(
+        {"at": 1.0, "kind": "lie", "robot": "r1", "lie": "grab", "until": 3.0},
+        {"at": 2.0, "kind": "heal"},
+    )
+    live.step(0.5)
+    assert live.net()["lies"] == {}
+    live.step(2.5)
+    assert live.net()["lies"] == {"r1": "grab"}, "a heal does not end a lie"
+    assert live.step(3.5) == [] and live.net()["lies"] == {}
 
 
 def test_flaps_follow_their_period_and_bursts_add_loss_per_link():

@@ -235,6 +235,12 @@ robot = "b"
 at = 12.0
 kind = "restart"
 robot = "b"
+[[faults]]
+at = 2.0
+kind = "lie"
+robot = "c"
+lie = "grab"
+until = 10.0
 """
 
 
@@ -263,6 +269,9 @@ def test_the_scenarios_fault_schedule_is_played_live(tmp_path):
     assert final["c"]["counts"].get("dropped:partition", 0) > 0
     assert len(final["b"]["entries"]) > 0, "the restarted b replays and follows the log"
     assert summary["tasks_completed"] >= 1
+    lying = [(e["lie"], e["t"]) for e in events if e["event"] == "lying" and e["robot"] == "c"]
+    assert [lie for lie, _ in lying] == ["grab", None], "c lied from 2 s to 10 s"
+    assert 2.0 <= lying[0][1] < 3.0 and 10.0 <= lying[1][1] < 11.0
 
 
 def children_of(pid: int) -> list[int]:
