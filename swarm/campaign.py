@@ -11,6 +11,11 @@ violations.  A failure names its seed and the command that replays it
 (``--seed N --seeds 1``; ``--seed N`` alone also replays one seed), and counts the
 tasks completed before the violation stopped it.
 
+``--lies`` lets each seed's schedule also make a robot lie in CBBA for a while
+(``netsim.lies``: grab every task, frame another robot, or stamp news from the
+future); it is asked for, not the default, so the default seeds stay what they
+were.  1,000 seeds with lies: 0 violations.
+
 ``--plant BUG`` turns on one planted bug to show the checkers catch it.  The
 Raft bugs are caught within a few dozen seeds (``tests/test_ledger_sim.py``,
 ``RAFT_BUG_BUDGET``).  The ledger's are seldom reached from the whole system,
