@@ -548,7 +548,8 @@ def random_schedule(
     Each disruption gets a window [start, end] with start in [0, 0.9 heal_by)
     and end in (start, heal_by]: a partition is healed (``heal``) at end, a
     crash restarted, a pause resumed, a clock skew set back to 0; a loss burst,
-    flap or lie (drawn only when ``kinds`` asks for it) has ``until = end``.  ``heal_by`` defaults to 0.7 x ``horizon``.
+    flap or lie (drawn only when ``kinds`` asks for it) has ``until = end``.
+    ``heal_by`` defaults to 0.7 x ``horizon``.
     Kinds the fleet is too small for (partition and flap need two robots) are
     skipped.  ``last_heal_at <= heal_by`` always holds.
     """

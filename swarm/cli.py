@@ -85,7 +85,7 @@ def _parser() -> argparse.ArgumentParser:
         "--lies",
         action="store_true",
         default=None,  # None when absent, so --live can refuse it (``_only_with``)
-        help="sim: schedules may also make robots lie in CBBA",
+        help="schedules may also make robots lie in CBBA (sim and live)",
     )
     faults.add_argument("--workers", type=int, default=None, help="sim: worker processes")
     faults.add_argument("--trace", default=None, help="sim, with one seed: write its trace")
@@ -481,7 +481,7 @@ def _read_scenario(path: str | None) -> tuple[Any, str]:
 def _faults_live(args: argparse.Namespace) -> int:
     from swarm.live_campaign import DEFAULT_DURATION_S, DEFAULT_SEEDS, LiveOutcome, live_campaign
 
-    _only_with(args, ("plant", "workers", "trace", "lies"), "--sim")
+    _only_with(args, ("plant", "workers", "trace"), "--sim")
     duration = _seconds_of_run(DEFAULT_DURATION_S if args.duration is None else args.duration)
     scenario, text = _read_scenario(args.scenario)
     replay = " ".join(
@@ -489,6 +489,7 @@ def _faults_live(args: argparse.Namespace) -> int:
         + ([f"--scenario {args.scenario}"] if args.scenario else [])
         + ([f"--robots {args.robots}"] if args.robots is not None else [])
         + [f"--duration {duration:g}"]
+        + (["--lies"] if args.lies else [])
     )
 
     def progress(o: LiveOutcome) -> None:
@@ -510,6 +511,7 @@ def _faults_live(args: argparse.Namespace) -> int:
         out=output_dir(args.out or "swarm-faults"),
         replay=replay,
         progress=progress,
+        lies=bool(args.lies),
     )
     if args.json:
         print(json.dumps(report))

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from netsim.faults import random_schedule
+from netsim.faults import DRAWABLE_KINDS, RANDOM_KINDS, random_schedule
 from swarm.launch import launch
 from swarm.roster import with_robots
 from swarm.scenario import Scenario, loads
@@ -73,11 +73,17 @@ class LiveOutcome:
 
 
 def chaos_scenario(
-    text: str, source: str, seed: int, robots: int | None, duration_s: float
+    text: str,
+    source: str,
+    seed: int,
+    robots: int | None,
+    duration_s: float,
+    lies: bool = False,
 ) -> tuple[Scenario, str]:
     """The scenario of ``text`` with ``robots`` robots (None: as listed), a run of
-    ``duration_s`` and, in place of its own faults, the seed's random schedule.
-    Its own faults go first: one may name a robot the cut leaves out."""
+    ``duration_s`` and, in place of its own faults, the seed's random schedule
+    (``lies``: lies may be drawn too, ``netsim.faults.DRAWABLE_KINDS``).  Its own
+    faults go first: one may name a robot the cut leaves out."""
     document = tomllib.loads(text)
     document.pop("faults", None)
     document.setdefault("scenario", {})["duration_s"] = duration_s
@@ -88,7 +94,10 @@ def chaos_scenario(
     rng = np.random.default_rng([seed, 0x11FE])
     ids = [r.id for r in scenario.robots]
     heal_by = HEAL_FRACTION * duration_s
-    schedule = random_schedule(ids, rng, duration_s, max_faults=MAX_FAULTS, heal_by=heal_by)
+    kinds = DRAWABLE_KINDS if lies else RANDOM_KINDS
+    schedule = random_schedule(
+        ids, rng, duration_s, max_faults=MAX_FAULTS, heal_by=heal_by, kinds=kinds
+    )
     document = tomllib.loads(text)
     document["faults"] = schedule.to_config()
     chaos = tomli_w.dumps(document)
@@ -96,10 +105,16 @@ def chaos_scenario(
 
 
 def run_live_seed(
-    text: str, source: str, seed: int, robots: int | None, duration_s: float, out: Path
+    text: str,
+    source: str,
+    seed: int,
+    robots: int | None,
+    duration_s: float,
+    out: Path,
+    lies: bool = False,
 ) -> tuple[LiveOutcome, bool]:
     """One seed live; its outcome, and whether the run was interrupted (Ctrl-C)."""
-    scenario, chaos = chaos_scenario(text, source, seed, robots, duration_s)
+    scenario, chaos = chaos_scenario(text, source, seed, robots, duration_s, lies)
     trace = out / f"seed-{seed}.trace.jsonl"
     summary = launch(scenario, chaos, duration_s=duration_s, trace_path=trace, show=False)
     outcome = LiveOutcome(
@@ -125,13 +140,14 @@ def live_campaign(
     out: Path,
     replay: str,
     progress: Callable[[LiveOutcome], None] | None = None,
+    lies: bool = False,
 ) -> dict[str, Any]:
     """Run ``seeds`` one after another (module doc); the campaign's report.
     ``replay`` is the command line that reruns one seed, without its ``--seed``."""
     out.mkdir(parents=True, exist_ok=True)
     began, outcomes, interrupted = time.perf_counter(), [], False
     for seed in seeds:
-        outcome, interrupted = run_live_seed(text, source, seed, robots, duration_s, out)
+        outcome, interrupted = run_live_seed(text, source, seed, robots, duration_s, out, lies)
         outcomes.append(outcome)
         if progress is not None:
             progress(outcome)

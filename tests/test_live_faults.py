@@ -107,3 +107,18 @@ def test_a_live_campaign_seed_is_the_scenario_with_its_own_random_schedule():
     assert 0 < first.faults.last_heal_at <= HEAL_FRACTION * 16.0
     everyone, _ = chaos_scenario(text, "default", 6, None, 16.0)
     assert len(everyone.robots) == 5, "no --robots: the scenario's roster as listed"
+
+
+def test_a_live_campaign_draws_lies_only_when_asked():
+    """``swarm faults --live --lies``: the seeds' schedules may make robots lie, each
+    lie ended by the heal fraction; without it no schedule holds one."""
+    text = resources.files("swarm").joinpath("default.toml").read_text(encoding="utf-8")
+    told = [
+        f
+        for seed in range(12)
+        for f in chaos_scenario(text, "default", seed, 4, 16.0, lies=True)[0].faults.faults
+        if f.kind == "lie"
+    ]
+    assert told and all(f.until is not None and f.until <= HEAL_FRACTION * 16.0 for f in told)
+    honest = [chaos_scenario(text, "default", seed, 4, 16.0)[0] for seed in range(12)]
+    assert not any(f.kind == "lie" for s in honest for f in s.faults.faults)
