@@ -32,7 +32,9 @@ from consensus.messages import BidTable
 
 LIES = ("frame", "from_the_future", "grab")
 HUGE_BID = 1e6
-"""Far above any bid the scoring can give (values are at most hundreds)."""
+"""Far above any bid the shipped scenarios and generated fleets give (task values
+are in the hundreds at most); a scenario with larger values would see the lie win
+less."""
 FUTURE_S = 1e6
 """How far ahead ``from_the_future`` stamps its news."""
 

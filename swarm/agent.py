@@ -33,8 +33,10 @@ neighbours become the robots within ``range_m`` of this one by the latest poses
 (``netsim.topology.in_range``; ``follow_range``, an ``in_range`` trace event
 when they change).  As in the simulator, the range is CBBA's gossip graph:
 Raft and other unicasts reach any robot.  Without a floor the robots stand
-where the scenario puts them, and so does the range graph.  Without a floor
-the work is the duration alone.  Tasks
+where the scenario puts them (so does the range graph) and the work is the
+duration alone.  A scheduled ``lie`` (``net.json`` ``lies``) rewrites every
+table the robot sends (``netsim.lies``; a ``lying`` trace event when it starts
+or stops).  Tasks
 submitted to the running swarm arrive through ``RUN/inbox`` (``swarm.submit``)
 and fill the reserved slots (``config.json`` ``submit_slots``).
 
