@@ -74,6 +74,20 @@ fills the next reserved slot (``Fleet.install``) on every replica, in log
 order, and only then enters the auction.  ``travel`` gives its distances
 (straight lines when None; the live agent passes the floor's roadmap).
 
+Time windows at execution: service starts inside the task's window
+``[earliest, latest]`` (by the robot's own clock) or not at all.  A robot claims
+no task whose window has closed; without a floor it starts a claim's service
+only once the window is open (holding the claim meanwhile); on a floor it drives
+there at once and, arriving early, waits at the task until ``earliest``.  A
+claim whose window closes before its service could start -- still queued, still
+driving, or arriving late -- is *missed*: a ``task_released`` event (``why``:
+``window``), a ``Release`` through the log, and the task leaves this robot's
+bundle.  A task reopened after
+its window closed stays out of the auction everywhere (``_reopen``), so nobody
+bids on, claims or misses it again.  The bids themselves still price start times
+from the fleet's ``available_at``, not from the current time, so a robot may win
+a task it can no longer reach within its window; the miss is where that shows.
+
 Battery (``battery``): below ``BATTERY_FLOOR`` the robot stops bidding -- its
 capability row goes false, so its bundle drains as if outbid -- and is
 ``charging`` until it is back at ``RESUME_PERCENT``.  Work it already holds a
@@ -110,6 +124,7 @@ from consensus.ledger_commands import (
     Complete,
     Expire,
     Join,
+    Release,
     Renew,
     Renewals,
     RobotSpec,
@@ -370,10 +385,16 @@ class RobotNode:
         return due
 
     def arrived(self, now: float) -> None:
-        """The world reports the robot at its task: the service time starts now."""
+        """The world reports the robot at its task: the service time starts now, or at
+        the window's opening if it is early; past the window's end it is missed."""
         if self.work is not None and self.work.until == np.inf:
-            self.work.until = now + self.work.duration
-            self._event("task_arrived", task=self.work.task, token=self.work.token)
+            w, (earliest, latest) = self.work, self._window(self.work.task)
+            if now > latest:
+                self.work = None
+                self._miss(w.task, w.token, now)
+                return
+            w.until = max(now, earliest) + w.duration
+            self._event("task_arrived", task=w.task, token=w.token)
 
     def on_resume(self, now: float) -> Output:
         """After a pause: re-announce work still allowed, or fence at once."""
@@ -553,7 +574,7 @@ class RobotNode:
         if handler is not None and command is not None:
             handler(command, verdict, now)
         for task in verdict.reopened:
-            self._reopen(task, getattr(command, "robot", None))
+            self._reopen(task, getattr(command, "robot", None), now)
 
     def _applied_join(self, command: Join, verdict: Applied, now: float) -> None:
         if command.robot.id == self.id:
@@ -600,6 +621,10 @@ class RobotNode:
             self._event("completion_committed", task=command.task, token=verdict.token)
             self._leave_auction(command.task, None, finished_by=command.robot)
 
+    def _applied_release(self, command: Release, verdict: Applied, now: float) -> None:
+        if command.robot == self.id:
+            self._settled(f"release:{command.task}", now)
+
     def _applied_expire(self, command: Expire, verdict: Applied, now: float) -> None:
         self._settled(f"expire:{command.robot}", now)
         if verdict.accepted and command.robot == self.id:
@@ -631,8 +656,11 @@ class RobotNode:
         self.cbba.own_news = True
         self.cbba.bidder.release_outbid()
 
-    def _reopen(self, task_id: str, expired: str | None) -> None:
+    def _reopen(self, task_id: str, expired: str | None, now: float) -> None:
         j = self.fleet.task_index[task_id]
+        if now > self._window(task_id)[1]:  # too late for anyone: out of the auction
+            self.cbba.bidder.retire(j)
+            return
         self.cbba.bidder.known[j] = True
         self.cbba.closed[j] = False
         if self.cbba.state.winners[j] != self.index:
@@ -665,6 +693,8 @@ class RobotNode:
             task = self.fleet.tasks[j].id
             if self.ledger.task_status(task) != "open" or f"claim:{task}" in self.pending:
                 continue
+            if now > self.fleet.tasks[j].latest:
+                continue  # its window closed: service could not start in it
             held = now - self.won_since[j]
             rivals = self._rivals(j)
             if not rivals.members:
@@ -737,6 +767,9 @@ class RobotNode:
         w = self.work
         if not self.ledger.may_execute(self.id, w.task, w.token, now):
             self._fence(now)
+        elif w.until == np.inf and now > self._window(w.task)[1]:
+            self.work = None  # still driving when the window closed
+            self._miss(w.task, w.token, now)
         elif now >= w.until:
             self._event("task_completed", task=w.task, token=w.token)
             complete = Complete(task=w.task, robot=self.id, token=w.token, at=now)
@@ -749,14 +782,35 @@ class RobotNode:
         claims = sorted(self.ledger.claims_of(self.id), key=lambda c: order.get(c[0], len(order)))
         for task, token in claims:
             if (
-                self.ledger.may_execute(self.id, task, token, now)
-                and f"complete:{task}" not in self.pending
+                not self.ledger.may_execute(self.id, task, token, now)
+                or f"complete:{task}" in self.pending
+                or f"release:{task}" in self.pending
             ):
+                continue
+            earliest, latest = self._window(task)
+            if now > latest:
+                self._miss(task, token, now)
+                continue
+            if self.config.drive or now >= earliest:  # on a floor it waits there
                 duration = max(float(self.fleet.tasks[self.fleet.task_index[task]].duration), 0.5)
                 until = np.inf if self.config.drive else now + duration
                 self.work = Work(task, token, until, duration)
                 self._event("task_started", task=task, token=token)
                 return
+
+    def _window(self, task: str) -> tuple[float, float]:
+        spec = self.fleet.tasks[self.fleet.task_index[task]]
+        return float(spec.earliest), float(spec.latest)
+
+    def _miss(self, task: str, token: int, now: float) -> None:
+        """``task``'s window closed before its service could start: give the claim
+        back (``Release``) and the task up (module doc, "Time windows").  The trace's
+        ``task_released`` ends the execution, if it began (``why``: the window)."""
+        latest = self._window(task)[1]
+        self._event("task_released", task=task, token=token, why="window", latest=latest)
+        self._submit(f"release:{task}", Release(task=task, robot=self.id, token=token, at=now), now)
+        self.cbba.own_news = True
+        self.cbba.bidder.retire(self.fleet.task_index[task])
 
     def _fence(self, now: float) -> None:
         assert self.work is not None

@@ -133,7 +133,7 @@ class Agent:
         )
         """Which neighbours a periodic rebroadcast reaches (``REPAIR_FANOUT`` in turn)."""
         self.epoch, self.stop = float(self.config["epoch"]), False
-        self.clock = Clock()
+        self.clock = Clock(self.epoch)
         self.net_version: Any = None
         self.net_seen: tuple[int, int, int] | None = None
         self.net_path, self.inbox_path = run / "net.json", run / "inbox"
@@ -481,11 +481,14 @@ def split_frames(
 
 
 class Clock:
-    """The robot's local clock: monotonic time at ``rate`` seconds per real second
-    (1 unless a ``clock_skew`` fault is in force; rate changes are continuous)."""
+    """The robot's local clock: seconds since the shared ``epoch`` when made, then
+    advancing with monotonic time at ``rate`` seconds per real second (1 unless a
+    ``clock_skew`` fault is in force; rate changes are continuous).  On the epoch's
+    time base because the core compares it with task windows, which are seconds
+    from the scenario's start, as the simulator's robots' clocks are."""
 
-    def __init__(self) -> None:
-        self.real = self.local = time.monotonic()
+    def __init__(self, epoch: float = 0.0) -> None:
+        self.real, self.local = time.monotonic(), time.time() - epoch
         self.rate = 1.0
 
     def now(self) -> float:

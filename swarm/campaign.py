@@ -1,7 +1,8 @@
 """Fault-injection campaigns in the simulator: ``swarm faults --sim --seeds N``
 (between real processes: ``swarm.live_campaign``).
 
-Each seed builds the same small fleet (5 robots, 6 tasks, full graph) on a
+Each seed builds the same small fleet (5 robots, 6 tasks whose windows open at
+the start, ``open_at_start``; full graph) on a
 network drawn from the seed (delay up to 120 ms, loss up to 30 %, duplicates,
 reordering) and a random fault schedule (crash/restart, partitions of every
 shape and one-way, pause/resume, clock skew, loss bursts, flaps) lifted by
@@ -20,8 +21,9 @@ were.  1,000 seeds with lies: 0 violations.
 Raft bugs are caught within a few dozen seeds (``tests/test_ledger_sim.py``,
 ``RAFT_BUG_BUDGET``).  The ledger's are seldom reached from the whole system,
 because robots claim only tasks their replica shows open and the leader expires
-a lease only well after it ran out: ``claim_without_open_check`` was caught in 2
-of seeds 0-199 (first: 113) and ``expire_without_drift_margin`` in none of them.
+a lease only well after it ran out: ``claim_without_open_check`` was caught in 1
+of seeds 0-199 (107; with ``--lies`` in 2, 54 and 107) and
+``expire_without_drift_margin`` in none of them.
 ``tests/test_ledger_properties.py`` shows both caught by driving the ledger
 directly.
 
@@ -42,6 +44,7 @@ import networkx as nx
 import numpy as np
 
 from consensus.errors import UsageError
+from consensus.fleet import Fleet
 from consensus.ledger import LedgerBugs
 from consensus.raft import PlantedBugs
 from consensus.robot import NodeConfig
@@ -87,7 +90,7 @@ def build(seed: int, plant: str | None = None, lies: bool = False) -> Simulator:
     """Seed ``seed``'s run; ``lies``: its random schedule may also make robots lie in
     CBBA (``netsim.lies``), which changes every draw after the first fault's."""
     rng = np.random.default_rng([seed, 0xFA17])
-    fleet = generated_fleet(seed, ROBOTS, TASKS, "loose")
+    fleet = open_at_start(generated_fleet(seed, ROBOTS, TASKS, "loose"))
     link = LinkModel.from_config(
         {
             "latency_ms": {"dist": "uniform", "low": 1.0, "high": float(rng.uniform(5, 120))},
@@ -112,6 +115,14 @@ def build(seed: int, plant: str | None = None, lies: bool = False) -> Simulator:
         faults=faults,
         config=config,
     )
+
+
+def open_at_start(fleet: Fleet) -> Fleet:
+    """The fleet with every window moved to open at 0 (same width): service starts
+    only inside a window, and the generated loose windows open at 10-100 s, so in a
+    30 s run few tasks would start -- and a campaign checks executions."""
+    tasks = [replace(t, earliest=0.0, latest=t.latest - t.earliest) for t in fleet.tasks]
+    return Fleet(fleet.robots, tuple(tasks))
 
 
 def run_seed(seed: int, plant: str | None = None, lies: bool = False) -> Outcome:

@@ -34,9 +34,9 @@ from tests.fleets import TWO_ROBOTS
 LOSSY = "experiments/scenarios/lossy-partition.toml"
 RAFT_BUG_BUDGET = {"commit_without_quorum": 12, "skip_vote_term_check": 38}
 """Each planted Raft bug is caught by the campaign within this many seeds (0, 1, ...).
-Measured over seeds 0-59: commit_without_quorum in 9 (first: seed 3, then 11), as
-state machine safety.  skip_vote_term_check, as election safety, in 19 of seeds 0-239
-(7.9 %; first: seed 25).  Which seeds catch a bug moves with any change to the
+Measured over seeds 0-59: commit_without_quorum in 16 (first: seed 2), as state
+machine safety.  skip_vote_term_check, as election safety, in 21 of seeds 0-239
+(8.8 %; first: seed 0, then 8).  Which seeds catch a bug moves with any change to the
 message pattern, because the link models draw per message: before a robot's own
 new bids went out at once (``AsyncBidder._bids_anew``) it was 6 of seeds 0-59,
 first seed 1.
@@ -172,16 +172,16 @@ def test_random_schedules_with_lying_robots_without_a_violation():
 
 
 def test_a_lying_seeds_replay_names_the_lies(capsys):
-    """Seed 160 with lies and the ledger's open check planted away double-completes a
-    task (of seeds 0-199: 160 and 181; without lies 113 and 181): its replay command
-    carries ``--lies`` and reruns it."""
+    """Seed 54 with lies and the ledger's open check planted away runs a task twice
+    (of seeds 0-199: 54 and 107; without lies 107 alone): its replay command carries
+    ``--lies`` and reruns it."""
     bug = "claim_without_open_check"
-    report = campaign(range(160, 161), bug, workers=1, lies=True)
+    report = campaign(range(54, 55), bug, workers=1, lies=True)
     (failure,) = report["failures"]
     assert failure["replay"].endswith("--lies")
     assert main([*failure["replay"].split()[1:], "--json"]) == 1
     assert json.loads(capsys.readouterr().out)["failures"][0]["detail"] == failure["detail"]
-    assert run_seed(160, bug).violation is None, "the same seed without lies"
+    assert run_seed(54, bug).violation is None, "the same seed without lies"
 
 
 def test_a_failing_seeds_replay_command_reruns_that_seed_alone(capsys):

@@ -19,7 +19,7 @@ from consensus.errors import UsageError
 from consensus.fleet import BATTERY_FLOOR, SLOT_PREFIX, Fleet, Robot, Task, with_slots
 from consensus.ledger_commands import AddTask, Claim, Expire, Renew, Renewals, TaskSpec
 from consensus.raft_messages import AppendEntries
-from consensus.robot import RESUME_PERCENT, Forward, RobotNode
+from consensus.robot import RESUME_PERCENT, Forward, NodeConfig, RobotNode
 from swarm import wire
 
 TICK = 0.1
@@ -73,7 +73,7 @@ def test_a_low_battery_clears_the_capability_row_until_charged():
 class Swarm:
     """RobotNodes over a lossless network: every send is delivered at once."""
 
-    def __init__(self, fleet_of, n: int, learners: int = 0) -> None:
+    def __init__(self, fleet_of, n: int, learners: int = 0, config: NodeConfig | None = None):
         self.fleets = [fleet_of() for _ in range(n)]
         ids = tuple(r.id for r in self.fleets[0].robots)
         voters, followers = ids[: len(ids) - learners], ids[len(ids) - learners :]
@@ -88,6 +88,7 @@ class Swarm:
                 rng=np.random.default_rng(i),
                 encode=wire.encode,
                 decode=wire.decode,
+                config=config or NodeConfig(),
             )
             for i in range(n)
         ]
@@ -103,7 +104,7 @@ class Swarm:
         queue = [(node, out)]
         while queue:
             sender, out = queue.pop()
-            self.events.extend({**e, "robot": sender.id} for e in out.events)
+            self.events.extend({**e, "robot": sender.id, "t": self.now} for e in out.events)
             for to, msg in out.sends:
                 if to in self.unreachable:
                     continue
