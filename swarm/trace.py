@@ -6,8 +6,11 @@ machine, one time base), keeping each file's order for equal times.
 robots execute one task at overlapping times; one committed completion per
 task) and compares the ``applied_log`` each process wrote at exit: every
 replica's applied (index, term) sequence must be a prefix of the longest.
-``swarm check TRACE`` (``check_file``) prints each violation with the events it
-names and exits 1 if there is any; it refuses (exits 2) a file holding no events,
+``swarm check TRACE`` (``check_file``) orders the file's events by ``t`` first, as
+``merge`` does (stable: equal times keep the file's order), so per-robot traces
+simply concatenated -- agents started by hand on several hosts -- check as one
+merged trace; it prints each violation with the events it names and exits 1 if
+there is any; it refuses (exits 2) a file holding no events,
 or an event whose field the checks read is missing or of the wrong type (``FIELDS``:
 the file, line, event and field named) -- the checks read no other field, so other
 events and fields pass unread.
@@ -101,7 +104,7 @@ def check_file(path: str | Path) -> list[str]:
         raise UsageError(f"{path}: holds no events")
     for number, e in events:
         valid(e, f"{path}:{number}")
-    return check([e for _, e in events])
+    return check(sorted((e for _, e in events), key=lambda e: float(e["t"])))
 
 
 # -- what the checks read of an event -----------------------------------------------

@@ -252,3 +252,20 @@ def test_any_event_is_either_refused_or_checked(drafts):
         assert str(exc).startswith("t.jsonl:")
         return
     assert all(isinstance(p, str) for p in traces.check(events))
+
+
+def test_per_host_traces_concatenated_in_any_order_check_as_one_merged_trace(tmp_path, capsys):
+    """Agents started by hand on two hosts write a trace each; ``cat`` of the two in
+    either order is what ``swarm check`` gets.  Read in file order, the overlap of
+    r1's execution inside r0's went unreported one way round, and the other way a
+    start at 5 was called an overlap of a start at 1 that came after it in the file."""
+    host_a = [started(1.0, "r0", "t0", 1), ev("task_completed", 10.0, "r0", task="t0", token=1)]
+    host_b = [started(5.0, "r1", "t0", 2), ev("task_completed", 6.0, "r1", task="t0", token=2)]
+    for order in ((host_a, host_b), (host_b, host_a)):
+        path = lines(tmp_path, *order[0], *order[1], name="cat.jsonl")
+        assert main(["check", str(path)]) == 1
+        out = capsys.readouterr().out
+        assert "double execution: r1 started t0 (token 2) at 5 while r0" in out
+    apart = [started(5.0, "r0", "t1", 3), ev("task_completed", 6.0, "r0", task="t1", token=3)]
+    before = [started(1.0, "r1", "t1", 4), ev("task_completed", 2.0, "r1", task="t1", token=4)]
+    assert main(["check", str(lines(tmp_path, *apart, *before, name="apart.jsonl"))]) == 0
