@@ -171,7 +171,10 @@ def _sim(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary))
         return 0
-    _print_allocation({**summary, "algorithm": "cbba (asynchronous, simulated)"})
+    if "ledger" in summary:
+        _print_ledger_tasks(summary["ledger"])
+    else:
+        _print_allocation({**summary, "algorithm": "cbba (asynchronous, simulated)"})
     m = summary["messages"]
     print(
         f"seed {summary['seed']}  until {summary['until']} s  converged {summary['converged']} "
@@ -179,8 +182,23 @@ def _sim(args: argparse.Namespace) -> int:
         f"delivered {m['delivered']}  dropped {m['dropped']}  digest {summary['trace_digest'][:12]}"
     )
     if "ledger" in summary:
-        print("ledger: " + "  ".join(f"{k} {v}" for k, v in summary["ledger"].items()))
+        counts = {k: v for k, v in summary["ledger"].items() if k != "tasks"}
+        print("ledger: " + "  ".join(f"{k} {v}" for k, v in counts.items()))
     return 0
+
+
+def _print_ledger_tasks(ledger: dict[str, Any]) -> None:
+    """``swarm sim --ledger``: each task's outcome by the ledger -- with it, claimed
+    and finished tasks leave the auction, so CBBA's final table says little."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"tasks by the ledger (replica {ledger['replica'] or 'none'})")
+    for column in ("task", "status", "robot"):
+        table.add_column(column)
+    for task, outcome in (ledger.get("tasks") or {}).items():
+        table.add_row(task, str(outcome["status"]), outcome["robot"] or "-")
+    Console().print(table)
 
 
 def _faults(args: argparse.Namespace) -> int:

@@ -98,16 +98,27 @@ LEDGER_COUNTS: tuple[tuple[str, str], ...] = (
 
 def ledger_summary(sim: Simulator) -> dict[str, Any]:
     """Claims, commits, rejections and reassignments, from the most advanced replica
-    alive at the end (``replica``: its robot).  A replica is a live robot's applied
-    ledger; when every robot is down there is none to read, so ``replica`` and every
-    figure read from it are None -- unknown, not zero: the claims committed before the
-    crashes are in the robots' durable logs, which nobody applies until a restart."""
+    alive at the end (``replica``: its robot), and each task's ledger status with
+    its robot (``tasks``: the claim's holder, or for a done task the robot whose
+    ``task_completed`` the trace holds).  With the ledger, claimed and finished
+    tasks leave CBBA's auction, so the summary's ``assignment`` and ``score`` --
+    the auction at the end -- hold only what is still open: ``tasks`` is the outcome.
+    A replica is a live robot's applied ledger; when every robot is down there is
+    none to read, so ``replica`` and every figure read from it are None -- unknown,
+    not zero: the claims committed before the crashes are in the robots' durable
+    logs, which nobody applies until a restart."""
     cores = [c for c in sim.robots if c is not None]
     if not cores:
         unknown = [key for key, _ in LEDGER_COUNTS]
         unknown += ["committed_entries", "tasks_done", "leader", "term", "voters"]
-        return {"replica": None, **dict.fromkeys(unknown), "checked": sim.config.check}
+        return {"replica": None, **dict.fromkeys(unknown), "checked": sim.config.check, "tasks": None}
     replica = max(cores, key=lambda c: len(c.applied))
+    did = {e["task"]: e["robot"] for e in sim.trace if e["event"] == "task_completed"}
+    tasks = {}
+    for task in sim.fleet.tasks:
+        status, held = replica.ledger.task_status(task.id), replica.ledger.holder(task.id)
+        robot = held[0] if held is not None else did.get(task.id) if status == "done" else None
+        tasks[task.id] = {"status": status, "robot": robot}
     return {
         "replica": replica.id,
         **{key: replica.counts[counter] for key, counter in LEDGER_COUNTS},
@@ -117,6 +128,7 @@ def ledger_summary(sim: Simulator) -> dict[str, Any]:
         "term": replica.raft.term,
         "voters": list(replica.raft.voters),
         "checked": sim.config.check,
+        "tasks": tasks,
     }
 
 

@@ -334,6 +334,24 @@ def test_swarm_sim_ledger_reports_claims_commits_rejections_reassignments(capsys
         assert isinstance(ledger[key], int), key
     assert ledger["claims_accepted"] >= ledger["completions"] > 0
     assert ledger["checked"] is True and ledger["tasks_done"] == ledger["completions"]
+    done = [t for t, o in ledger["tasks"].items() if o["status"] == "done"]
+    assert len(done) == ledger["tasks_done"] and all(ledger["tasks"][t]["robot"] for t in done)
+
+
+def test_swarm_sim_ledger_prints_the_ledgers_outcome_not_the_emptied_auction(capsys):
+    """With the ledger, claimed and finished tasks leave CBBA's auction, so the final
+    table named every task unassigned beside 'tasks_done 4' (the bug hunt's
+    contradiction).  The text output now shows each task's ledger status and robot."""
+    from swarm.cli import main
+
+    assert main(["sim", "experiments/scenarios/demo.toml", "--ledger"]) == 0
+    out = capsys.readouterr().out
+    assert "tasks by the ledger" in out and "unassigned" not in out
+    rows = [line.split("│")[1:4] for line in out.splitlines() if line.startswith("│ t")]
+    statuses = {cells[0].strip(): (cells[1].strip(), cells[2].strip()) for cells in rows}
+    assert set(statuses) == {"t0", "t1", "t2", "t3"}
+    assert all(robot != "-" for status, robot in statuses.values() if status == "done")
+    assert sum(status == "done" for status, _ in statuses.values()) >= 1
 
 
 def test_swarm_sim_ledger_with_every_robot_down_reports_no_replica(tmp_path, capsys):
