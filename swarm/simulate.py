@@ -110,8 +110,8 @@ def ledger_summary(sim: Simulator) -> dict[str, Any]:
     cores = [c for c in sim.robots if c is not None]
     if not cores:
         unknown = [key for key, _ in LEDGER_COUNTS]
-        unknown += ["committed_entries", "tasks_done", "leader", "term", "voters"]
-        return {"replica": None, **dict.fromkeys(unknown), "checked": sim.config.check, "tasks": None}
+        unknown += ["committed_entries", "tasks_done", "leader", "term", "voters", "tasks"]
+        return {"replica": None, **dict.fromkeys(unknown), "checked": sim.config.check}
     replica = max(cores, key=lambda c: len(c.applied))
     did = {e["task"]: e["robot"] for e in sim.trace if e["event"] == "task_completed"}
     tasks = {}
