@@ -47,7 +47,7 @@ from consensus.errors import UsageError
 from experiments.trial import ALGORITHMS, Trial, base_scenario, resolve_faults, scaled_fleet
 from netsim.topology import TOPOLOGIES
 from swarm import schema as s
-from swarm.scenario import Scenario
+from swarm.scenario import Scenario, file_name_problem
 
 REPO = Path(__file__).resolve().parents[1]
 GRID_KEYS = (
@@ -111,6 +111,9 @@ def _parse(raw: Mapping[str, Any], path: Path) -> Experiment:
     schedules = _schedules(s.table(raw, "faults", ""), base)
     grid = _grid(s.table(raw, "grid", ""), base, schedules)
     name = s.string(head, "name", "experiment", path.stem)
+    problem = file_name_problem(name)  # the CSV is OUT/NAME.csv, inside --out
+    if problem is not None:
+        raise UsageError(f"experiment.name: expected {problem}, got {s.shown(name)}")
     exp = Experiment(
         name, scenario, tuple(seeds), until, range_m, limit, grid, schedules, str(path)
     )

@@ -280,15 +280,26 @@ def _failure_timeout(alloc: Mapping[str, Any]) -> float | None:
     return timeout
 
 
+def file_name_problem(name: str) -> str | None:
+    """What keeps ``name`` from naming one file inside a directory (no path out of
+    it, no hidden file), as the loader's "expected ..." words, or None."""
+    if "/" in name or "\0" in name:
+        return 'a name usable as a file name (no "/" or NUL)'
+    if not name:
+        return "a name usable as a file name (not empty)"
+    if name.startswith("."):
+        return 'a name usable as a file name (not starting with ".")'
+    if len(name.encode("utf-8")) > MAX_ID_BYTES:
+        return f"a name usable as a file name (at most {MAX_ID_BYTES} bytes in UTF-8)"
+    return None
+
+
 def robot_id_problem(robot_id: str) -> str | None:
     """What keeps ``robot_id`` from naming a robot's files in a run (module doc), as
     the loader's "expected ..." words, or None when it can."""
-    if "/" in robot_id or "\0" in robot_id:
-        return 'a name usable as a file name (no "/" or NUL)'
-    if robot_id.startswith("."):
-        return 'a name usable as a file name (not starting with ".")'
-    if len(robot_id.encode("utf-8")) > MAX_ID_BYTES:
-        return f"a name usable as a file name (at most {MAX_ID_BYTES} bytes in UTF-8)"
+    problem = file_name_problem(robot_id)
+    if problem is not None:
+        return problem
     if robot_id in RESERVED_ROBOT_IDS:
         return "a name the run does not use for itself (not " + ", ".join(RESERVED_ROBOT_IDS) + ")"
     return None

@@ -374,6 +374,25 @@ def test_a_seed_listed_twice_is_refused(tmp_path):
         load_experiment(config)
 
 
+@pytest.mark.parametrize(
+    ("name", "expected"),
+    [
+        ("../evil", 'no "/" or NUL'),
+        ("/tmp/absolute", 'no "/" or NUL'),
+        (".hidden", 'not starting with "."'),
+    ],
+)
+def test_an_experiment_name_that_would_write_outside_out_is_refused(tmp_path, name, expected):
+    """The CSV is OUT/NAME.csv: ``name = "../evil"`` wrote beside --out, and an
+    absolute name wherever it pointed (the bug hunt)."""
+    config = tmp_path / "bad.toml"
+    config.write_text(f'[experiment]\nname = "{name}"\nscenario = "{WAREHOUSE}"\nseeds = [1]\n')
+    with pytest.raises(UsageError, match=re.escape("experiment.name: expected a name usable")):
+        load_experiment(config)
+    with pytest.raises(UsageError, match=re.escape(expected)):
+        load_experiment(config)
+
+
 # -- swarm plot ----------------------------------------------------------------------------
 def test_plot_writes_png_files(tiny, tmp_path, capsys):
     _, _, summary = tiny
