@@ -284,8 +284,10 @@ def _completions(rows: Sequence[Row], out: Path) -> Path | None:
     name = "completions_over_time.png"
     kept, caption = held(rows, {"faults", "seed"})
     schedules = list(dict.fromkeys(r["faults"] for r in kept))
-    if set(schedules) <= {"none"} or not any(r.get("completion_times") for r in kept):
+    if set(schedules) <= {"none"}:
         return _skip(name, "the CSV has no fault schedule besides none")
+    if not any(r.get("completion_times") for r in kept):
+        return _skip(name, "no run of the rows kept completed a task (completion_times empty)")
     import matplotlib.pyplot as plt
 
     horizon = max(r["until_s"] or 0.0 for r in kept) or 1.0
