@@ -162,7 +162,7 @@ def _sim(args: argparse.Namespace) -> int:
 
     config = SimConfig(ledger=NodeConfig(), check=True) if args.ledger else None
     if args.trace:
-        writable_file(args.trace, "--trace")  # refused before the run, not after it
+        writable_file(args.trace, "--trace", [args.scenario])  # before the run, not after
     scenario = load(args.scenario).streamed(args.until)
     result, summary = simulate(scenario, seed=args.seed, until=args.until, config=config)
     _floor_notes("sim", summary["unreachable"])
@@ -367,7 +367,7 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
     from swarm.submit import read_tasks
 
     duration = _seconds_of_run(scenario.duration_s if args.duration is None else args.duration)
-    trace_path = writable_file(args.trace or DEFAULT_TRACE, "--trace")
+    trace_path = writable_file(args.trace or DEFAULT_TRACE, "--trace", [args.scenario, args.tasks])
     check_floor(scenario)  # refused before it says what it will run
     scenario.streamed(duration)  # so is a task stream too long for the tables
     tasks = read_tasks(args.tasks, timed=True) if args.tasks else None
@@ -441,12 +441,17 @@ def _seconds_of_run(duration: float) -> float:
     return duration
 
 
-def writable_file(path: str, flag: str) -> Path:
+def writable_file(path: str, flag: str, inputs: Sequence[str | None] = ()) -> Path:
     """``path`` as a file this process may create or replace, else UsageError naming
     ``flag`` and the reason: its directory missing, not a directory or not writable, or
-    ``path`` a directory or an unwritable file.  Checked before a command that ends by
-    writing it runs -- a whole live run lost to a typo in ``--trace`` otherwise."""
+    ``path`` a directory, an unwritable file or one of the command's ``inputs`` (the
+    scenario: ``--trace`` over it replaced the scenario with the trace).  Checked
+    before a command that ends by writing it runs -- a whole live run lost to a typo
+    in ``--trace`` otherwise."""
     file = Path(path)
+    for given in inputs:
+        if given is not None and file.exists() and file.samefile(given):
+            raise UsageError(f"{flag}: {path}: is the input {given}; it would be overwritten")
     parent = file.parent  # "t.jsonl": the current directory
     if file.is_dir():
         raise UsageError(f"{flag}: {path}: is a directory")

@@ -369,6 +369,15 @@ REFUSALS = {
         ],
         "--trace: /no/dir/t.jsonl: directory /no/dir does not exist",
     ),
+    "sim-trace-over-its-scenario": (
+        ["sim", str(SCENARIOS / "demo.toml"), "--trace", str(SCENARIOS / "demo.toml")],
+        f"--trace: {SCENARIOS / 'demo.toml'}: is the input {SCENARIOS / 'demo.toml'}; "
+        "it would be overwritten",
+    ),
+    "run-trace-over-its-scenario": (
+        ["run", str(WAREHOUSE), "--trace", str(WAREHOUSE)],
+        f"--trace: {WAREHOUSE}: is the input {WAREHOUSE}; it would be overwritten",
+    ),
     "faults-sim-trace-a-dir": (
         ["faults", "--sim", "--seeds", "1", "--trace", str(REPO)],
         f"--trace: {REPO}: is a directory",
