@@ -227,7 +227,7 @@ def _faults(args: argparse.Namespace) -> int:
         except Violation:  # the campaign below reports it; the trace up to it matters,
             sim.trace.extend(sim.applied_logs())  # with the logs as they stood then
         write_trace(sim.trace, args.trace)
-        print(f"trace of seed {args.seed}: {args.trace} ({len(sim.trace)} events)")
+        print(f"trace of seed {args.seed}: {args.trace} ({len(sim.trace)} trace lines)")
     seeds = range(args.seed, args.seed + args.seeds)
     report = campaign(seeds, args.plant, args.workers, bool(args.lies))
     if args.json:
@@ -236,7 +236,7 @@ def _faults(args: argparse.Namespace) -> int:
         print(
             f"{report['seeds']} seeds from {report['first_seed']}: {report['violations']} "
             f"violations, {report['tasks_completed']} tasks completed, "
-            f"{report['events']} events, {report['wall_s']:.1f} s"
+            f"{report['events']} simulator events, {report['wall_s']:.1f} s"
             + (f" (planted bug: {report['plant']})" if report["plant"] else "")
             + (" (robots may lie)" if report["lies"] else "")
         )
