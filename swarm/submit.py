@@ -156,7 +156,12 @@ def _in_run_time(entry: Mapping[str, Any], where: str, now_s: float) -> dict[str
             raise s.fail(where, "window", "[earliest, latest] from now, earliest >= 0", lo)
         t["window"] = [now_s + lo, now_s + hi]
     if "deadline" in entry:
-        t["deadline"] = now_s + s.number(entry, "deadline", where, minimum=0.0, allow_inf=True)
+        deadline = s.number(entry, "deadline", where, minimum=0.0, allow_inf=True)
+        duration = s.number(entry, "duration", where, 0.0, minimum=0.0)
+        if deadline < duration:  # judged as written, from now -- not in run time
+            least = f"a number >= the duration ({duration:g} s from now)"
+            raise s.fail(where, "deadline", least, entry["deadline"])
+        t["deadline"] = now_s + deadline
     return t
 
 

@@ -395,3 +395,24 @@ def test_the_launcher_writes_its_control_files_whole(tmp_path, monkeypatch):
     assert (tmp_path / "control").read_text().startswith("tcp://127.0.0.1:")
     assert (tmp_path / "home" / "current").read_text() == str(tmp_path)
     assert sorted(p.name for p in tmp_path.glob(".*")) == [], "no temporary file left"
+
+
+def test_a_submitted_deadline_is_judged_as_written_from_now(tmp_path):
+    """``deadline: 3`` with ``duration: 5`` was refused as 'expected a number >=
+    10.7268, got 8.7268': the run-clock values, not what the user wrote (the bug
+    hunt).  The refusal now quotes the entry's own seconds from now."""
+    from importlib import resources
+
+    from swarm.scenario import loads
+    from swarm.submit import TaskSource
+
+    text = resources.files("swarm").joinpath("default.toml").read_text(encoding="utf-8")
+    source = TaskSource(tmp_path, loads(text, "<embedded default>"), 32)
+    entry = {"id": "d1", "position": [30.4, 11.1], "skill": "transport", "duration": 5}
+    with pytest.raises(UsageError) as refused:
+        source.take({**entry, "deadline": 3}, "tasks[0]", 5.7268)
+    assert str(refused.value) == (
+        "tasks[0].deadline: expected a number >= the duration (5 s from now), got 3"
+    )
+    task = source.take({**entry, "deadline": 9}, "tasks[0]", 5.7268)
+    assert (task.earliest, task.latest) == pytest.approx((5.7268, 5.7268 + 9 - 5))
