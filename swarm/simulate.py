@@ -45,6 +45,11 @@ def simulate(
     until = scenario.duration_s if until is None else until
     if not (math.isfinite(until) and until > 0):
         raise UsageError(f"--until: expected a positive number of seconds, got {until}")
+    if until > MAX_UNTIL_S:
+        raise UsageError(
+            f"--until: {until:g} s is more than swarm sim runs ({MAX_UNTIL_S:g} s, a day "
+            "of virtual time: every robot ticks and rebroadcasts through it)"
+        )
     _refuse_too_many_tasks(scenario, until)
     config = replace(config or SimConfig(), until=until)
     sim = simulator(scenario, seed=seed, faults=faults, config=config)
@@ -57,6 +62,10 @@ def simulate(
     return result, report
 
 
+MAX_UNTIL_S = 86_400.0
+"""Longest horizon ``swarm sim`` takes: a day.  Robots tick every 0.1 s and
+rebroadcast every 0.5 s however quiet the fleet, so the cost grows with the horizon
+(the 3-robot demo: 2.8 s of wall time per 10,000 virtual s); at 1e12 it never ended."""
 MAX_TASKS = 5000
 """Most tasks ``swarm sim`` takes, streamed ones included.  The fleet keeps a distance
 for every pair of tasks (``consensus.fleet.Fleet``: about 40 bytes a pair at its peak

@@ -558,6 +558,17 @@ def test_swarm_sim_refuses_an_until_that_is_not_a_positive_finite_time(until, ca
     assert "Traceback" not in "".join(errors)
 
 
+def test_swarm_sim_refuses_a_horizon_beyond_a_day(capsys):
+    """``--until 1e12`` was accepted and never ended (the bug hunt): the robots tick
+    through every virtual second.  Beyond a day it is refused, saying why."""
+    from swarm.cli import main
+    from swarm.simulate import MAX_UNTIL_S
+
+    assert main(["sim", "experiments/scenarios/demo.toml", "--until", "1e12"]) == 2
+    assert "--until: 1e+12 s is more than swarm sim runs (86400 s" in capsys.readouterr().err
+    assert MAX_UNTIL_S == 86_400.0
+
+
 def test_swarm_sim_refuses_a_horizon_streaming_more_tasks_than_it_can_hold(monkeypatch, capsys):
     """The warehouse's stream over ``--until 100000`` is 30,101 tasks, whose pairwise
     distances alone need 36 GB: refused in one line naming --until, before the fleet is
