@@ -210,10 +210,17 @@ def _grid(
     return grid
 
 
+GRID_MOST = {"robots": 1000, "tasks": 5000}
+"""The largest fleet a grid point may ask for: ``robots = [100000]`` was accepted and
+never finished (every CBBA table has a timestamp per robot, and the fleet keeps a
+distance for every pair of tasks, as ``swarm.simulate.MAX_TASKS`` says)."""
+
+
 def _value(key: str, value: Any, n: int, schedules: Mapping[str, Any]) -> Any:
     where = f"grid.{key}[{n}]"
-    if key in ("robots", "tasks") and not (_is_int(value) and value >= 1):
-        raise UsageError(f"{where}: expected an integer >= 1, got {s.shown(value)}")
+    if key in ("robots", "tasks") and not (_is_int(value) and 1 <= value <= GRID_MOST[key]):
+        most = GRID_MOST[key]
+        raise UsageError(f"{where}: expected an integer in 1..{most}, got {s.shown(value)}")
     if key in ("loss", "latency_ms", "tasks_per_robot"):
         if type(value) not in (int, float) or not math.isfinite(value) or value < 0:
             raise UsageError(f"{where}: expected a number >= 0, got {s.shown(value)}")

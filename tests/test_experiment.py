@@ -324,6 +324,8 @@ def test_live_mode_refuses_what_the_runtime_cannot_run(tmp_path, change, field):
     [
         ('robots = [3]\ncolour = ["red"]', "grid.colour"),
         ("robots = [0]", "grid.robots[0]"),
+        ("robots = [3, 100000]", "grid.robots[1]"),  # accepted, it never finished
+        ("tasks = [6000]", "grid.tasks[0]"),
         ('algorithm = ["cbba", "magic"]', "grid.algorithm[1]"),
         ('faults = ["nope"]', "grid.faults[0]"),
         ("loss = [1.5]", "grid.loss[0]"),
