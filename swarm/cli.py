@@ -395,7 +395,8 @@ def _run_live(args: argparse.Namespace, scenario: Any, text: str) -> int:
         print(
             f"tasks completed {summary['tasks_completed']}/{summary['tasks_total']} "
             f"({summary['tasks_claimed']} claimed, {summary['tasks_submitted']} submitted"
-            f"{_not_submitted(summary['tasks_not_submitted'])})  "
+            f"{_not_submitted(summary['tasks_not_submitted'])}"
+            f"{_not_arrived(summary['tasks_not_arrived'])})  "
             f"distance driven {summary['distance_driven_m'] or 0:.1f} m  "
             f"time-to-claim p50 {_seconds(lat['p50'])} p95 {_seconds(lat['p95'])}  "
             f"violations {summary['violations']}  trace {summary['trace']}"
@@ -427,6 +428,11 @@ def output_dir(value: str, flag: str = "--out") -> Path:
     if not os.access(path, os.W_OK | os.X_OK):
         raise UsageError(f"{flag}: {value}: not writable")
     return path
+
+
+def _not_arrived(count: int) -> str:
+    """The summary's word on the scenario's tasks due after the run ended."""
+    return f", {count} more due after the end" if count else ""
 
 
 def _not_submitted(count: int) -> str:

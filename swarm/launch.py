@@ -16,7 +16,9 @@ notices it has lost its parent and stops itself as on SIGTERM
 (``swarm.lifecycle``).  While the
 run lasts it shows a live dashboard (rich) from the agents' status files.
 At the end it merges the traces, runs the checker (``swarm.trace``) and
-returns the summary: ``tasks_completed``, ``tasks_total``,
+returns the summary: ``tasks_completed``, ``tasks_total`` (the tasks that arrived
+before the run ended -- a listed or streamed task due later is counted in
+``tasks_not_arrived`` instead -- and those submitted),
 ``claim_latency_s`` {p50, p95}, ``messages``, ``violations``, ``trace`` -- and
 ``tasks_claimed`` (tasks with a committed claim: on a large floor and a short
 run most are still being driven to or worked on when it ends) -- and with
@@ -75,6 +77,8 @@ class Launch:
         slots: int | None = None,
     ) -> None:
         self.scenario, self.duration = scenario.streamed(duration_s), duration_s
+        self.ended_s = duration_s
+        """Seconds from the epoch the run lasted: the duration, or less after a Ctrl-C."""
         if world:
             check_floor(scenario)  # as written (not streamed), before anything is made
         self.timed_tasks = sorted(tasks or [], key=lambda t: _arrival(t))
@@ -162,6 +166,7 @@ class Launch:
         """SIGTERM every child by PID, then SIGKILL stragglers; reap all.  After the
         run's end, children get ``GRACE_S`` to finish on their own first."""
         self.control.close()
+        self.ended_s = min(time.time() - self.epoch, self.duration)
         children = [*self.procs.values(), *([self.floor] if self.floor else [])]
         if time.time() >= self.epoch + self.duration:
             _wait_all(children, time.time() + GRACE_S)
@@ -216,13 +221,15 @@ class Launch:
             if e["event"] == "applied_log":
                 for key, n in e["counts"].items():
                     counts[key] = counts.get(key, 0) + n
+        late = sum(1 for t in self.scenario.tasks if t.arrival > self.ended_s)
         final = next((e for e in events if e["event"] == "world_final"), None)
         distance = sum(r["distance_m"] for r in final["robots"].values()) if final else None
         return {
             "distance_driven_m": distance,
             "tasks_completed": len(done),
             "tasks_claimed": len(latencies),
-            "tasks_total": len(self.scenario.tasks) + len(submitted),
+            "tasks_total": len(self.scenario.tasks) - late + len(submitted),
+            "tasks_not_arrived": late,
             "tasks_submitted": len(submitted),
             "tasks_not_submitted": len(self.timed_tasks),
             "claim_latency_s": _percentiles(latencies),

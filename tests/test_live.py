@@ -233,8 +233,10 @@ def test_swarm_run_main_job_json_summary(tmp_path, monkeypatch):
         "trace",
     ):
         assert key in summary
-    listed_and_streamed = len(loads(default_text()).streamed(10.0).tasks)
-    assert summary["violations"] == 0 and summary["tasks_total"] == listed_and_streamed > 15
+    tasks = loads(default_text()).streamed(10.0).tasks
+    arrived = sum(1 for t in tasks if t.arrival <= 10.0)
+    assert summary["violations"] == 0 and summary["tasks_total"] == arrived > 5
+    assert summary["tasks_not_arrived"] == len(tasks) - arrived > 0, "listed ones due later"
     assert summary["tasks_completed"] <= summary["tasks_claimed"] <= summary["tasks_total"]
     claimed = {e["task"] for e in traces.read(trace) if e["event"] == "claim_committed"}
     assert summary["tasks_claimed"] == len(claimed) > 0
