@@ -94,6 +94,12 @@ STREAM_SALT = 0x5EED
 MAX_VALUE = 1e9
 """Largest task ``value``: a fleet's score is a sum of values, and two of 1e308
 summed to inf (``"score": Infinity`` in the JSON summaries)."""
+MAX_TIME_S = 1e9
+"""Largest time a scenario may give (about 32 years): ``arrival_s``, ``duration``,
+``available_at``, and each end of a ``window`` or a ``deadline`` (a window may stay
+open, ``inf``).  ``window = [1e308, 1.7e308]`` or ``duration = 1e308`` overflowed
+when the scoring added travel to them (numpy's overflow warning, start times of
+1e308)."""
 MAX_STREAM_TASKS = 500
 """Most tasks a stream may be expected to hold (rate x horizon; module doc)."""
 STREAM_ID = re.compile(r"s[0-9]+")
@@ -320,7 +326,7 @@ def _robot(t: Mapping[str, Any], where: str) -> Robot:
         position=s.point(t, "position", where),
         speed=s.number(t, "speed", where, positive=True),
         skills=frozenset(s.strings(t, "skills", where)),
-        available_at=s.number(t, "available_at", where, 0.0, minimum=0.0),
+        available_at=s.number(t, "available_at", where, 0.0, minimum=0.0, maximum=MAX_TIME_S),
         max_payload=s.number(t, "max_payload", where, math.inf, minimum=0.0, allow_inf=True),
         battery=s.number(t, "battery", where, 100.0, minimum=0.0, maximum=100.0),
     )
@@ -375,9 +381,12 @@ def parse_task(t: Mapping[str, Any], where: str) -> Task:
 def _task(t: Mapping[str, Any], where: str) -> Task:
     s.closed(t, TASK_KEYS, where)
     priority = s.integer(t, "priority", where, 3, minimum=1, maximum=5)
-    arrival = s.number(t, "arrival_s", where, 0.0, minimum=0.0)
-    duration = s.number(t, "duration", where, 0.0, minimum=0.0)
+    arrival = s.number(t, "arrival_s", where, 0.0, minimum=0.0, maximum=MAX_TIME_S)
+    duration = s.number(t, "duration", where, 0.0, minimum=0.0, maximum=MAX_TIME_S)
     earliest, latest = _window(t, where, arrival, duration)
+    if earliest > MAX_TIME_S or MAX_TIME_S < latest < math.inf:
+        key = "window" if "window" in t else "deadline"
+        raise s.fail(where, key, f"times of at most {MAX_TIME_S:g} s (or inf)", t[key])
     return Task(
         id=s.string(t, "id", where),
         position=s.point(t, "position", where),

@@ -350,6 +350,21 @@ BAD = [
         id="value-beyond-a-sum",
     ),
     pytest.param(
+        doc(tasks=[task(0, window="[1e308, 1.7e308]")]),
+        "tasks[0].window: expected times of at most 1e+09 s (or inf), got [1e+308, 1.7e+308]",
+        id="window-beyond-a-sum",
+    ),
+    pytest.param(
+        doc(tasks=[task(0, duration="1e308")]),
+        "tasks[0].duration: expected a number from 0 to 1e+09, got 1e+308",
+        id="duration-beyond-a-sum",
+    ),
+    pytest.param(
+        doc(tasks=[task(0, deadline="1e300")]),
+        "tasks[0].deadline: expected times of at most 1e+09 s (or inf), got 1e+300",
+        id="deadline-beyond-a-sum",
+    ),
+    pytest.param(
         doc([robot(0, position="[true, 0.0]")]),
         "robots[0].position: expected a point [x, y] of two numbers, got [true, 0.0]",
         id="position-bool",
@@ -376,7 +391,7 @@ BAD = [
     ),
     pytest.param(
         doc([robot(0, available_at="-1.0")]),
-        "robots[0].available_at: expected a number >= 0, got -1.0",
+        "robots[0].available_at: expected a number from 0 to 1e+09, got -1.0",
         id="available_at-neg",
     ),
     pytest.param(
@@ -468,7 +483,7 @@ BAD = [
     ),
     pytest.param(
         doc(tasks=[task(0, duration="-1")]),
-        "tasks[0].duration: expected a number >= 0, got -1",
+        "tasks[0].duration: expected a number from 0 to 1e+09, got -1",
         id="duration-neg",
     ),
     pytest.param(
@@ -478,7 +493,7 @@ BAD = [
     ),
     pytest.param(
         doc(tasks=[task(0, arrival_s="-3")]),
-        "tasks[0].arrival_s: expected a number >= 0, got -3",
+        "tasks[0].arrival_s: expected a number from 0 to 1e+09, got -3",
         id="arrival-neg",
     ),
     pytest.param(
@@ -791,7 +806,8 @@ def test_bad_world_size_is_shown_as_written(tmp_path: Path) -> None:
     ],
 )
 def test_infinite_quantities_are_refused(tmp_path: Path, text: str, field: str) -> None:
-    assert f": {field}: expected a number >= 0, got " in error_of(tmp_path, text)
+    error = error_of(tmp_path, text)
+    assert f": {field}: expected a number" in error and error.endswith("got Infinity")
 
 
 def test_deadline_mapping_never_yields_a_nan_window(tmp_path: Path) -> None:
