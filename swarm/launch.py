@@ -39,6 +39,7 @@ finishing with nobody moving and nothing to check.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -51,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+from consensus.errors import UsageError
 from consensus.fleet import Task
 from swarm import trace as traces
 from swarm.control import Control
@@ -271,12 +273,22 @@ def check_floor(scenario: Scenario) -> None:
     """UsageError, naming the scenario and the field, unless every robot stands, and every
     task and dock lies, where the floor's roadmap lets a robot's centre be (inside the
     walls by a robot radius, clear of the obstacles): what the world process requires
-    of robots, ``swarm submit`` of tasks, and a robot that must reach a dock to charge."""
+    of robots, ``swarm submit`` of tasks, and a robot that must reach a dock to charge;
+    and no two robots overlapping at the start."""
     from swarm.world import Roadmap  # pymunk: only where a floor is checked
 
     roadmap = Roadmap(scenario.world)
     for n, robot in enumerate(scenario.robots):
         roadmap.check(robot.position, f"{scenario.source}: robots[{n}] ({robot.id}).position")
+    apart = 2 * scenario.world.robot_radius  # two bodies cannot start inside each other
+    for n, robot in enumerate(scenario.robots):
+        for other in scenario.robots[:n]:
+            if math.dist(robot.position, other.position) < apart:
+                raise UsageError(
+                    f"{scenario.source}: robots[{n}] ({robot.id}).position: {robot.position} "
+                    f"overlaps {other.id} at {other.position} (robots of radius "
+                    f"{scenario.world.robot_radius:g} m need {apart:g} m between centres)"
+                )
     for n, task in enumerate(scenario.tasks):
         roadmap.check(task.position, f"{scenario.source}: tasks[{n}] ({task.id}).position")
     for n, dock in enumerate(scenario.world.docks):

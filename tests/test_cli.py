@@ -428,14 +428,20 @@ def warehouse_with(tmp_path: Path, old: str, new: str) -> Path:
             "world.docks[1]",
             id="dock-in-a-rack",
         ),
+        pytest.param(
+            ("position = [38.0, 2.0]", "position = [2.5, 2.0]"),
+            "robots[1] (amr-2).position",
+            id="robots-overlapping",
+        ),
     ],
 )
 def test_a_live_run_the_floor_cannot_hold_is_refused_before_anything_starts(
     tmp_path: Path, scenario: Path | tuple[str, str], field: str
 ) -> None:
-    """Robots standing on or beyond the walls, a task or dock inside an obstacle: the
-    world process would fail at once and leave the agents waiting, or robots would
-    never reach the task or the dock.  Refused in one line,
+    """Robots standing on or beyond the walls, a task or dock inside an obstacle, two
+    robots inside each other: the world process would fail at once and leave the
+    agents waiting, robots would never reach the task or the dock, or pymunk would
+    fling the two apart.  Refused in one line,
     exit 2, with no run directory made and no process started -- for swarm run and
     for the live campaign."""
     path = warehouse_with(tmp_path, *scenario) if isinstance(scenario, tuple) else scenario
@@ -457,7 +463,7 @@ def test_a_live_run_the_floor_cannot_hold_is_refused_before_anything_starts(
         assert done.stdout == ""
         assert done.stderr.count("\n") == 1
         assert f"{field}: " in done.stderr
-        assert "off the floor" in done.stderr or "inside obstacle" in done.stderr
+        assert any(why in done.stderr for why in ("off the floor", "inside obstacle", "overlaps"))
         assert list(runs.iterdir()) == []
 
 
