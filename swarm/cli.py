@@ -291,9 +291,10 @@ def _net(args: argparse.Namespace) -> int:
 
 
 def _control(args: argparse.Namespace, message: dict[str, Any]) -> int:
-    """Send one command to the swarm; print "ok" once it is done."""
-    _request(args, message)
-    print("ok")
+    """Send one command to the swarm; print "ok" once it is done, with the launcher's
+    note when the command had nothing to do (a robot already down, not paused)."""
+    reply = _request(args, message)
+    print(f"ok: {reply['note']}" if reply.get("note") else "ok")
     return 0
 
 

@@ -180,10 +180,24 @@ class Control:
         return self._changed("partition", groups=groups)
 
     def _signal(self, command: str, robot: str) -> dict[str, Any]:
+        """Signal one robot; a command with nothing to do (kill or pause a robot that is
+        down, pause a paused one, resume one not paused) is done as asked and says so
+        (``note``), since a bare "ok" read as if it had acted."""
         if robot not in self.launch.procs:
             raise UsageError(f"{command}: unknown robot {robot!r}")
+        down = self.launch.procs[robot].poll() is not None
+        paused = robot in self.paused
+        note = (
+            f"{robot} is down already: nothing to {command}"
+            if down and command in ("kill", "pause")
+            else f"{robot} is paused already"
+            if paused and command == "pause"
+            else f"{robot} was not paused: nothing to resume"
+            if not paused and command == "resume"
+            else None
+        )
         self._transition({"kill": "crash"}.get(command, command), robot)
-        return {"ok": True}
+        return {"ok": True} if note is None else {"ok": True, "note": note}
 
     def _play(self) -> None:
         """The scenario's fault schedule (``swarm.live_faults``): signal, respawn, cut."""

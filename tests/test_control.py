@@ -416,3 +416,41 @@ def test_a_submitted_deadline_is_judged_as_written_from_now(tmp_path):
     )
     task = source.take({**entry, "deadline": 9}, "tasks[0]", 5.7268)
     assert (task.earliest, task.latest) == pytest.approx((5.7268, 5.7268 + 9 - 5))
+
+
+def test_a_signal_with_nothing_to_do_says_so(tmp_path, capsys):
+    """``swarm kill`` twice, ``pause`` of a killed robot, ``resume`` of one never
+    paused all printed a bare "ok" (the bug hunt).  The launcher still does what it is
+    asked, and its reply notes that there was nothing to do; the CLI prints the note."""
+
+    class Proc:
+        def __init__(self, code):
+            self.code = code
+
+        def poll(self):
+            return self.code
+
+    control = object.__new__(Control)
+    done = []
+    control.launch = type("Launch", (), {"procs": {"r0": Proc(None), "r1": Proc(-9)}})()
+    control.paused = {}
+    control._transition = lambda kind, robot: done.append((kind, robot))
+    assert control._signal("kill", "r1") == {
+        "ok": True,
+        "note": "r1 is down already: nothing to kill",
+    }
+    assert control._signal("pause", "r1")["note"] == "r1 is down already: nothing to pause"
+    assert control._signal("resume", "r0")["note"] == "r0 was not paused: nothing to resume"
+    assert control._signal("pause", "r0") == {"ok": True}
+    control.paused["r0"] = object()
+    assert control._signal("pause", "r0")["note"] == "r0 is paused already"
+    assert control._signal("resume", "r0") == {"ok": True}
+    assert [kind for kind, _ in done] == ["crash", "pause", "resume", "pause", "pause", "resume"]
+    launcher = FakeLauncher(
+        tmp_path, {"ok": True, "note": "r1 is down already: nothing to kill"}, 1
+    )
+    try:
+        assert main(["kill", "r1", "--run", str(tmp_path)]) == 0
+    finally:
+        launcher.close()
+    assert capsys.readouterr().out == "ok: r1 is down already: nothing to kill\n"
