@@ -287,6 +287,8 @@ def _net(args: argparse.Namespace) -> int:
         if not 0 <= p <= 1:
             raise UsageError(f"net loss: expected a probability from 0 to 1, got {p:g}")
         return _control(args, {"cmd": "loss", "p": p})
+    if args.words:
+        raise UsageError(f"net heal: takes no arguments, got {' '.join(args.words)!r}")
     return _control(args, {"cmd": "heal"})
 
 

@@ -454,3 +454,8 @@ def test_a_signal_with_nothing_to_do_says_so(tmp_path, capsys):
     finally:
         launcher.close()
     assert capsys.readouterr().out == "ok: r1 is down already: nothing to kill\n"
+
+
+def test_net_heal_refuses_words_it_would_ignore(capsys):
+    assert main(["net", "heal", "extra"]) == 2
+    assert capsys.readouterr().err == "swarm: net heal: takes no arguments, got 'extra'\n"
