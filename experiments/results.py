@@ -174,7 +174,8 @@ def document(studies: Sequence[Study], docs: Path, data: Path, command: str) -> 
         "execute one task -- its `violations` count exactly that, the gap the claim ledger "
         "closes. `cbba-ledger` is CBBA with the ledger, which is what the live swarm runs.",
         "- Simulated `cbba-ledger` rows execute in the ledger's own model: work starts when "
-        "the claim commits and lasts the task's duration, with no travel and no window check. "
+        "the claim has committed and the task's window is open, and lasts the task's "
+        "duration, with no travel (a claim whose window closes first is given back). "
         "Their tasks completed, completion curves and makespan are therefore more lenient "
         "than the travel model of the other rows and not comparable one to one; their "
         "availability, claim times and violations are.",

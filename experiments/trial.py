@@ -42,8 +42,9 @@ and ``@allocator``: the central node under a central algorithm; under
 deterministic, so the real run has the same leader then); under ``cbba``
 there is no single allocator to lose and such faults are dropped.
 
-Ledger runs execute in the ledger's own model (work starts when a claim
-commits, lasts the task's duration, no travel, no window check), so their
+Ledger runs execute in the ledger's own model (work starts once a claim has
+committed and the task's window is open, lasts the task's duration, no travel;
+a claim whose window closes first is given back), so their
 ``tasks_completed``, ``makespan_s`` and ``deadline_misses`` come from the trace
 and are *not* comparable one-to-one with the travel model of the other rows
 (they are more lenient); their ``claim_p50_s``/``claim_p95_s`` are arrival to
