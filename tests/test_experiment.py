@@ -413,6 +413,15 @@ def test_plot_writes_png_files(tiny, tmp_path, capsys):
     assert "skipped score_ratio_vs_latency.png" in capsys.readouterr().out
 
 
+def write_rows(table: list[dict[str, str]], path: Path) -> Path:
+    """Results rows, edited by a test, written back as a CSV ``swarm plot`` reads."""
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        writer = csv.DictWriter(f, fieldnames=list(table[0]))
+        writer.writeheader()
+        writer.writerows(table)
+    return path
+
+
 def test_plot_says_why_it_skips_the_completions_figure(tiny, tmp_path, capsys):
     """Rows with fault schedules but no completion: the skip named the schedules
     ('no fault schedule besides none') where the cause was the completions."""
@@ -421,12 +430,7 @@ def test_plot_says_why_it_skips_the_completions_figure(tiny, tmp_path, capsys):
     assert {r["faults"] for r in table} - {"none"}, "the tiny grid has a schedule"
     for r in table:
         r["completion_times"] = ""
-    path = tmp_path / "nothing-done.csv"
-    with open(path, "w", newline="", encoding="utf-8") as f:
-        writer = csv.DictWriter(f, fieldnames=list(table[0]))
-        writer.writeheader()
-        writer.writerows(table)
-    plot_results(path, tmp_path)
+    plot_results(write_rows(table, tmp_path / "nothing-done.csv"), tmp_path)
     out = capsys.readouterr().out
     assert "skipped completions_over_time.png: no run of the rows kept completed a task" in out
     assert "besides none" not in out.split("completions_over_time.png")[1].splitlines()[0]
@@ -440,11 +444,7 @@ def test_plot_legend_keeps_an_algorithm_none_of_whose_runs_converged(tiny, tmp_p
     for r in table:
         if r["algorithm"] == "sga":
             r["converged"] = "False"
-    path = tmp_path / "unconverged.csv"
-    with open(path, "w", newline="", encoding="utf-8") as f:
-        writer = csv.DictWriter(f, fieldnames=list(table[0]))
-        writer.writeheader()
-        writer.writerows(table)
+    path = write_rows(table, tmp_path / "unconverged.csv")
     legends = {}
     save = plots._save
 
