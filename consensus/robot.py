@@ -388,12 +388,12 @@ class RobotNode:
         """The world reports the robot at its task: the service time starts now, or at
         the window's opening if it is early; past the window's end it is missed."""
         if self.work is not None and self.work.until == np.inf:
-            w, (earliest, latest) = self.work, self._window(self.work.task)
-            if now > latest:
+            w, spec = self.work, self._task(self.work.task)
+            if now > spec.latest:
                 self.work = None
                 self._miss(w.task, w.token, now)
                 return
-            w.until = max(now, earliest) + w.duration
+            w.until = max(now, spec.earliest) + w.duration
             self._event("task_arrived", task=w.task, token=w.token)
 
     def on_resume(self, now: float) -> Output:
@@ -658,7 +658,7 @@ class RobotNode:
 
     def _reopen(self, task_id: str, expired: str | None, now: float) -> None:
         j = self.fleet.task_index[task_id]
-        if now > self._window(task_id)[1]:  # too late for anyone: out of the auction
+        if now > self._task(task_id).latest:  # too late for anyone: out of the auction
             self.cbba.bidder.retire(j)
             return
         self.cbba.bidder.known[j] = True
@@ -767,7 +767,7 @@ class RobotNode:
         w = self.work
         if not self.ledger.may_execute(self.id, w.task, w.token, now):
             self._fence(now)
-        elif w.until == np.inf and now > self._window(w.task)[1]:
+        elif w.until == np.inf and now > self._task(w.task).latest:
             self.work = None  # still driving when the window closed
             self._miss(w.task, w.token, now)
         elif now >= w.until:
@@ -787,26 +787,25 @@ class RobotNode:
                 or f"release:{task}" in self.pending
             ):
                 continue
-            earliest, latest = self._window(task)
-            if now > latest:
+            spec = self._task(task)
+            if now > spec.latest:
                 self._miss(task, token, now)
                 continue
-            if self.config.drive or now >= earliest:  # on a floor it waits there
-                duration = max(float(self.fleet.tasks[self.fleet.task_index[task]].duration), 0.5)
+            if self.config.drive or now >= spec.earliest:  # on a floor it waits there
+                duration = max(float(spec.duration), 0.5)
                 until = np.inf if self.config.drive else now + duration
                 self.work = Work(task, token, until, duration)
                 self._event("task_started", task=task, token=token)
                 return
 
-    def _window(self, task: str) -> tuple[float, float]:
-        spec = self.fleet.tasks[self.fleet.task_index[task]]
-        return float(spec.earliest), float(spec.latest)
+    def _task(self, task: str) -> Task:
+        return self.fleet.tasks[self.fleet.task_index[task]]
 
     def _miss(self, task: str, token: int, now: float) -> None:
         """``task``'s window closed before its service could start: give the claim
         back (``Release``) and the task up (module doc, "Time windows").  The trace's
         ``task_released`` ends the execution, if it began (``why``: the window)."""
-        latest = self._window(task)[1]
+        latest = float(self._task(task).latest)
         self._event("task_released", task=task, token=token, why="window", latest=latest)
         self._submit(f"release:{task}", Release(task=task, robot=self.id, token=token, at=now), now)
         self.cbba.own_news = True

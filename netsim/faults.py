@@ -83,6 +83,13 @@ RANDOM_KINDS: frozenset[str] = frozenset(
 DRAWABLE_KINDS: frozenset[str] = RANDOM_KINDS | {"lie"}
 """What ``random_schedule`` can draw when asked: lies only on request (``swarm faults
 --lies``), so the default schedules, and every seed's run, stay what they were."""
+
+
+def drawn_kinds(lies: bool) -> frozenset[str]:
+    """The kinds a campaign's random schedules draw: the default, or with lies too."""
+    return DRAWABLE_KINDS if lies else RANDOM_KINDS
+
+
 SHAPES: dict[str, int] = {"isolate_one": 2, "minority_majority": 3, "bridge": 3, "ring": 4}
 """Partition shape -> the fewest robots it needs."""
 
@@ -224,9 +231,10 @@ class Cuts:
                 survive *= 1.0 - (burst.loss or 0.0)
         return 1.0 - survive
 
-    def lie_of(self, robot: str) -> str | None:
-        """The lie ``robot`` tells now (the latest in force), or None."""
-        told = [f.lie for f in self.lies if f.robot == robot and f.active(self.at)]
+    def lie_of(self, robot: str, at: float | None = None) -> str | None:
+        """The lie ``robot`` tells now (or ``at``; the latest in force), or None."""
+        at = self.at if at is None else at
+        told = [f.lie for f in self.lies if f.robot == robot and f.active(at)]
         return told[-1] if told else None
 
     @property
@@ -279,6 +287,11 @@ class FaultState:
     def at(self, now: float) -> Cuts:
         """The cuts in force at ``now`` (>= the last fault applied)."""
         return replace(self._cuts, at=now)
+
+    def lie_of(self, robot: str, now: float) -> str | None:
+        """``at(now).lie_of(robot)`` without building the ``Cuts`` (a simulator asks
+        before every table a robot sends while a lie is in the schedule)."""
+        return self._cuts.lie_of(robot, now)
 
 
 def _pause(cuts: Cuts, fault: Fault) -> Cuts:

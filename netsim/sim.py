@@ -541,7 +541,7 @@ class Simulator:
         if out.broadcast is None:
             return
         table = out.broadcast
-        lie = self.faults.at(self.now).lie_of(src) if self._lies else None
+        lie = self.faults.lie_of(src, self.now) if self._lies else None
         if lie is not None:  # the robot's core is honest; what it sends is not
             table = tell(lie, table, self.fleet.n_robots)
         frame = self.encode(table)

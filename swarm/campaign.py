@@ -49,7 +49,7 @@ from consensus.ledger import LedgerBugs
 from consensus.raft import PlantedBugs
 from consensus.robot import NodeConfig
 from experiments.fleets import generated_fleet
-from netsim.faults import DRAWABLE_KINDS, RANDOM_KINDS, random_schedule
+from netsim.faults import drawn_kinds, random_schedule
 from netsim.invariants import Violation
 from netsim.links import LinkModel
 from netsim.sim import SimConfig, SimResult, Simulator
@@ -99,9 +99,8 @@ def build(seed: int, plant: str | None = None, lies: bool = False) -> Simulator:
             "reorder": float(rng.uniform(0, 0.1)),
         }
     )
-    kinds = DRAWABLE_KINDS if lies else RANDOM_KINDS
     robots = [r.id for r in fleet.robots]
-    faults = random_schedule(robots, rng, HORIZON_S, heal_by=HEAL_BY_S, kinds=kinds)
+    faults = random_schedule(robots, rng, HORIZON_S, heal_by=HEAL_BY_S, kinds=drawn_kinds(lies))
     config = SimConfig(until=HORIZON_S, ledger=node_config(plant), check=True)
     graph = nx.complete_graph(ROBOTS)
     return Simulator(

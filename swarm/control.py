@@ -185,19 +185,19 @@ class Control:
         (``note``), since a bare "ok" read as if it had acted."""
         if robot not in self.launch.procs:
             raise UsageError(f"{command}: unknown robot {robot!r}")
-        down = self.launch.procs[robot].poll() is not None
-        paused = robot in self.paused
-        note = (
-            f"{robot} is down already: nothing to {command}"
-            if down and command in ("kill", "pause")
-            else f"{robot} is paused already"
-            if paused and command == "pause"
-            else f"{robot} was not paused: nothing to resume"
-            if not paused and command == "resume"
-            else None
-        )
+        note = self._idle_note(command, robot)
         self._transition({"kill": "crash"}.get(command, command), robot)
         return {"ok": True} if note is None else {"ok": True, "note": note}
+
+    def _idle_note(self, command: str, robot: str) -> str | None:
+        """Why ``command`` has nothing to do to ``robot``, or None if it has."""
+        if command in ("kill", "pause") and self.launch.procs[robot].poll() is not None:
+            return f"{robot} is down already: nothing to {command}"
+        if command == "pause" and robot in self.paused:
+            return f"{robot} is paused already"
+        if command == "resume" and robot not in self.paused:
+            return f"{robot} was not paused: nothing to resume"
+        return None
 
     def _play(self) -> None:
         """The scenario's fault schedule (``swarm.live_faults``): signal, respawn, cut."""

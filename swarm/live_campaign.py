@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from netsim.faults import DRAWABLE_KINDS, RANDOM_KINDS, random_schedule
+from netsim.faults import drawn_kinds, random_schedule
 from swarm.launch import launch
 from swarm.roster import with_robots
 from swarm.scenario import Scenario, loads
@@ -94,7 +94,7 @@ def chaos_scenario(
     rng = np.random.default_rng([seed, 0x11FE])
     ids = [r.id for r in scenario.robots]
     heal_by = HEAL_FRACTION * duration_s
-    kinds = DRAWABLE_KINDS if lies else RANDOM_KINDS
+    kinds = drawn_kinds(lies)
     schedule = random_schedule(
         ids, rng, duration_s, max_faults=MAX_FAULTS, heal_by=heal_by, kinds=kinds
     )

@@ -65,7 +65,11 @@ def event(line: str, path: str | Path, number: int) -> dict[str, Any]:
 
 
 def merge(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
-    events = [e for p in sorted(map(str, paths)) for e in read(p)]
+    return by_time(e for p in sorted(map(str, paths)) for e in read(p))
+
+
+def by_time(events: Iterable[Mapping[str, Any]]) -> list[Any]:
+    """``events`` ordered by ``t``, stably: equal times keep the order they came in."""
     return sorted(events, key=lambda e: float(e["t"]))
 
 
@@ -104,7 +108,7 @@ def check_file(path: str | Path) -> list[str]:
         raise UsageError(f"{path}: holds no events")
     for number, e in events:
         valid(e, f"{path}:{number}")
-    return check(sorted((e for _, e in events), key=lambda e: float(e["t"])))
+    return check(by_time(e for _, e in events))
 
 
 # -- what the checks read of an event -----------------------------------------------
