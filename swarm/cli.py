@@ -458,8 +458,8 @@ def writable_file(path: str, flag: str, inputs: Sequence[str | None] = ()) -> Pa
     before a command that ends by writing it runs -- a whole live run lost to a typo
     in ``--trace`` otherwise."""
     file = Path(path)
-    for given in inputs:
-        if given is not None and file.exists() and file.samefile(given):
+    for given in inputs:  # an input that does not exist is refused by its own reader
+        if given is not None and file.exists() and Path(given).exists() and file.samefile(given):
             raise UsageError(f"{flag}: {path}: is the input {given}; it would be overwritten")
     parent = file.parent  # "t.jsonl": the current directory
     if file.is_dir():

@@ -404,6 +404,19 @@ def test_a_bad_flag_exits_2_with_one_line(
     assert (code, out, err) == (2, "", f"swarm: {message}\n")
 
 
+def test_a_missing_tasks_file_is_named_even_beside_an_old_default_trace(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """After a first ``swarm run`` its ``swarm-trace.jsonl`` stands in the directory;
+    ``swarm run --tasks missing.json`` then crashed comparing the trace with the
+    missing tasks file (found running the README's commands in a fresh clone)."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "swarm-trace.jsonl").write_text("")
+    code, out, err = run(capsys, "run", "--tasks", "/nonexistent/tasks.json")
+    assert (code, out) == (2, "")
+    assert err == "swarm: /nonexistent/tasks.json: cannot read: No such file or directory\n"
+
+
 def warehouse_with(tmp_path: Path, old: str, new: str) -> Path:
     """The warehouse with one position line replaced."""
     text = WAREHOUSE.read_text(encoding="utf-8")
