@@ -81,7 +81,7 @@ import numpy as np
 import numpy.typing as npt
 
 from consensus.cbba import NONE, Bidder, BidState, beats
-from consensus.cbba_fast import MemoBidder, consensus
+from consensus.cbba_fast import MemoBidder, new_board, sent_of
 from consensus.errors import UsageError
 from consensus.fleet import Fleet
 from consensus.messages import BidTable
@@ -198,6 +198,8 @@ class AsyncBidder:
         """Tasks out of the auction for good (claimed or done, by the ledger): a peer's
         table naming a winner must not make them known again."""
         self.bidder.state.timestamps[robot] = now
+        self._board = new_board()
+        """This robot's arrays as the compiled Table 1 reads them (``cbba_fast``)."""
         self._settled: tuple[Any, ...] | None = None
         """The inputs of release_outbid + build_bundle when they last ran (a fixed point)."""
 
@@ -245,46 +247,42 @@ class AsyncBidder:
         as ``Bidder.receive`` -- then one rebuild, and at most one broadcast: what a
         robot does with all its socket buffer held when it read it.
 
-        Timestamps only grow, so robot m's news advanced during the batch exactly
-        where the stamps now exceed those before it (``_heard`` once)."""
-        state = self.bidder.state
+        Each table goes through the compiled ``table1.Board.step``: it skips stale,
+        foreign and our own tables, and marks heard (``heard_at``, ``suspected``) every
+        robot whose stamp it advanced; the board keeps the winners and bids the batch
+        began with, for the change test (``before``)."""
+        bidder = self.bidder
+        state = bidder.state
         self.changed = False
-        initial = state.timestamps.copy()
-        before = self._fingerprint()
+        board = self._board
+        board.take(
+            state.winners,
+            state.winning_bids,
+            state.timestamps,
+            bidder.known,
+            self.closed,
+            self.heard_at,
+            self.suspected,
+        )
+        bundle = tuple(bidder.bundle)
+        board.begin()
         rebuild: bool | None = None
+        robot = self.robot
         for msg in msgs:
-            acted = self._merge(msg)
-            if acted is not None:
-                rebuild = acted or bool(rebuild)
-        self._heard(state.timestamps > initial, now)
+            acted = board.step(robot, sent_of(msg), now)
+            if acted == 1:
+                bidder.release_outbid()  # as Bidder.receive: the next table meets it so
+                rebuild = True
+            elif acted == 0 and rebuild is None:
+                rebuild = False
         if rebuild is None:
             return _NOTHING
+        bids, winners = board.before()
+        before = (bids, winners, bundle)
         if self.config.narrow_relays:
             moved = state.winners != np.frombuffer(before[1], dtype=np.int64)
             self.named.update(state.winners[moved].tolist())
         return self._after_change(now, before, rebuild=rebuild)
-
-    def _merge(self, msg: BidTable) -> bool | None:
-        """Table 1 with one table (``cbba_fast.consensus``).  None: nothing but
-        timestamps merged (stale, foreign or equal table); else whether a cell was
-        updated or reset, and the tasks it names are known -- Table 1 does not read
-        the known tasks, so that may follow it.  Then, as ``Bidder.receive`` does,
-        release: the tasks it frees are reset, and the next table of the batch meets
-        them so."""
-        fleet, state = self.bidder.fleet, self.bidder.state
-        if len(msg.winners) != fleet.n_tasks or len(msg.timestamps) != fleet.n_robots:
-            return None
-        k = msg.sender
-        if k == self.robot or msg.timestamps[k] < state.timestamps[k]:
-            return None
-        acted = consensus(self.robot, state, msg, self.bidder.known, self.closed)
-        if acted:
-            self.bidder.release_outbid()
-        return acted
-
-    def _heard(self, advanced: npt.NDArray[np.bool_], now: float) -> None:
-        self.heard_at[advanced] = now
-        self.suspected[advanced] = False
 
     def on_tick(self, now: float) -> Output:
         """Failure detection and periodic rebroadcast.

@@ -110,8 +110,9 @@ def consensus(
     msg: BidTable,
     known: npt.NDArray[np.bool_],
     closed: npt.NDArray[np.bool_],
+    board: table1.Board | None = None,
 ) -> bool | None:
-    """Table 1 and eq. (5) in place, compiled (``consensus.table1.merge``): exactly
+    """Table 1 and eq. (5) in place, compiled (``consensus.table1``): exactly
     ``resolve`` + ``apply_actions`` for one receiver, evaluated only where the tables
     differ; then the tasks the table names become ``known`` unless ``closed``.
 
@@ -120,26 +121,35 @@ def consensus(
     swarm); else whether any cell was updated or reset.  A table with an int bid or
     stamp (legal on the wire) is merged as its floats, and compared as sent: one with
     an int bid its float does not equal differs from ours (ours are floats), so
-    every cell runs."""
-    args = (
-        receiver,
-        msg.sender,
-        state.winners,
-        state.winning_bids,
-        state.timestamps,
-        known.view(np.int8),
-        closed.view(np.int8),
-        msg.winners,
-        msg.winning_bids,
-        msg.timestamps,
-        _EFFECT,
-        BID_EPS,
-    )
-    acted = table1.merge(*args, True, True)
-    if acted == -2:  # an int bid or stamp: does every bid survive as a float?
-        exact = [float(bid) for bid in msg.winning_bids] == list(msg.winning_bids)
-        acted = table1.merge(*args, exact, False)
+    every cell runs.  ``board``: the receiver's own (``new_board``), which keeps its
+    views of these arrays from call to call; None: a new one."""
+    board = board or new_board()
+    board.take(state.winners, state.winning_bids, state.timestamps, known, closed)
+    acted = board.merge(receiver, sent_of(msg))
     return None if acted < 0 else bool(acted)
+
+
+def new_board() -> table1.Board:
+    """A receiver's ``table1.Board``: its arrays' C views, and Table 1 (``_EFFECT``)."""
+    return table1.Board(_EFFECT, BID_EPS)
+
+
+_SENT: dict[int, tuple[BidTable, table1.Sent]] = {}
+_SENT_KEPT = 1024
+
+
+def sent_of(msg: BidTable) -> table1.Sent:
+    """``msg`` as C arrays (``table1.Sent``), converted once per table: a broadcast
+    reaches each neighbour as the same decoded table.  Keyed by identity; the entry
+    keeps ``msg`` alive so its id cannot be reused, and the oldest goes first."""
+    hit = _SENT.get(id(msg))
+    if hit is not None and hit[0] is msg:
+        return hit[1]
+    sent = table1.Sent(msg.sender, msg.winners, msg.winning_bids, msg.timestamps)
+    if len(_SENT) >= _SENT_KEPT:
+        del _SENT[next(iter(_SENT))]
+    _SENT[id(msg)] = (msg, sent)
+    return sent
 
 
 class MemoBidder(Bidder):

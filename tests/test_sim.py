@@ -33,7 +33,7 @@ from scipy import stats
 from consensus.allocation import Allocation
 from consensus.async_cbba import AsyncBidder, AsyncConfig, Output, destination
 from consensus.cbba import NONE, RESET, UPDATE, Bidder, BidState, apply_actions, resolve
-from consensus.cbba_fast import consensus
+from consensus.cbba_fast import consensus, new_board, sent_of
 from consensus.errors import UsageError
 from consensus.fleet import Fleet, Robot, Task
 from consensus.messages import BidTable
@@ -701,7 +701,8 @@ class PlainBidder(AsyncBidder):
         self.changed = False
         for msg in msgs:
             received = self._receive_plain(msg) or received
-        self._heard(self.state.timestamps > stamps, now)
+        advanced = self.state.timestamps > stamps  # robots heard of anew in the batch
+        self.heard_at[advanced], self.suspected[advanced] = now, False
         return self._after_change(now, before) if received else Output()
 
     def _receive_plain(self, msg):
@@ -852,6 +853,41 @@ def test_a_table_with_int_bids_merges_as_floats_and_compares_as_sent():
     assert consensus(1, mine, inexact, known, closed) is True  # a tie the sender's index wins
     assert mine.winners.tolist() == [1, 0] and mine.winning_bids.tolist() == [3.0, float(2**53)]
     assert mine.timestamps.tolist() == [2.0, 1.0] and known.tolist() == [True, True]
+
+
+def test_a_batch_step_skips_what_merge_would_not_read_and_hears_advanced_stamps():
+    """``Board.step``, one table of a batch: -4 and nothing touched for our own table,
+    a stale one (older than what we hold from its sender) and one of another
+    catalogue; otherwise ``merge``, with every robot whose stamp advanced heard at
+    ``now`` and cleared of suspicion; ``before`` gives the batch's start whatever
+    the tables changed."""
+    mine = BidState(np.array([1.0, 0.0]), np.array([0, -1]), np.array([5.0, 3.0, 1.0]))
+    known, closed = np.zeros(2, dtype=bool), np.zeros(2, dtype=bool)
+    heard_at, suspected = np.zeros(3), np.array([False, True, True])
+    board = new_board()
+    board.take(mine.winners, mine.winning_bids, mine.timestamps, known, closed, heard_at, suspected)
+    board.begin()
+    start = (mine.winning_bids.tobytes(), mine.winners.tobytes())
+
+    def table(sender, bids, winners, stamps):
+        return sent_of(
+            BidTable(sender=sender, winning_bids=bids, winners=winners, timestamps=stamps)
+        )
+
+    skipped = (
+        table(0, (2.0, 2.0), (0, 0), (9.0, 9.0, 9.0)),  # our own
+        table(1, (2.0, 2.0), (1, 1), (9.0, 2.0, 9.0)),  # stale: 2.0 < 3.0 from robot 1
+        table(2, (2.0,), (2,), (9.0, 9.0, 9.0)),  # another catalogue
+    )
+    for sent in skipped:
+        assert board.step(0, sent, 7.0) == -4
+    assert mine.timestamps.tolist() == [5.0, 3.0, 1.0] and not heard_at.any() and not known.any()
+    assert board.step(0, table(2, (1.0, 4.0), (0, 2), (5.0, 3.0, 2.0)), 7.0) == 1
+    assert mine.winners.tolist() == [0, 2] and mine.winning_bids.tolist() == [1.0, 4.0]
+    assert heard_at.tolist() == [0.0, 0.0, 7.0] and suspected.tolist() == [False, True, False]
+    assert known.tolist() == [True, True] and board.before() == start
+    board.begin()
+    assert board.before() == (mine.winning_bids.tobytes(), mine.winners.tobytes())
 
 
 def test_every_table1_cell_compiled_matches_the_table():
