@@ -11,14 +11,17 @@ algorithm (``Bidder.receive`` then ``release_outbid`` and ``build_bundle``):
   *update* copies equal values, *leave* does nothing and no *reset* row has
   ``z_kj == z_ij``.  A table equal to ours (the periodic rebroadcasts of a
   converged swarm) only merges timestamps.  The merge is compiled
-  (``consensus.table1``, Cython): it reads the message's tuples as the codec
-  built them and writes our arrays in place, with the action table built here
-  from ``consensus.cbba.decide`` -- the same table and comparisons as
-  ``consensus.cbba.resolve``, which ``tests/test_sim.py`` holds it to.  (In
-  numpy -- arrays of the message, then ~35 calls whatever the number of
-  differing tasks -- it was about a third of ``bench sim``; compiled, ``bench
-  sim`` 100x300 went from 18.7k to 25.1k deliveries per second and ``bench
-  tables`` from 71 to 41 us per table for arrays and merge.)
+  (``consensus.table1``, Cython) and reads both sides as C arrays: the received
+  table converted once (``sent_of``: a broadcast reaches every neighbour as one
+  decoded table) and the receiver's arrays through its ``table1.Board``, with
+  the action table built here from ``consensus.cbba.decide`` -- the same table
+  and comparisons as ``consensus.cbba.resolve``, which ``tests/test_sim.py``
+  holds it to.  (In numpy it was about a third of ``bench sim``; compiled on the
+  message's tuples, ``bench sim`` 100x300 went from 18.7k to 25.1k deliveries
+  per second; on C arrays a merge of a 400-task table takes 0.9 us, not 2.8.)
+  A batch (``AsyncBidder.on_messages``) goes table by table through
+  ``Board.step``, which also skips stale tables, marks the robots heard of and
+  keeps the batch's starting winners and bids for the change test.
 * ``release_outbid`` + ``build_bundle`` are skipped when none of their inputs
   (winners, bids, known tasks, bundle, path, the fleet) changed since they
   last ran: their result is a fixed point, so running them again is a no-op.
