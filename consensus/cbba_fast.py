@@ -138,7 +138,7 @@ def new_board() -> table1.Board:
 
 
 _SENT: dict[int, tuple[BidTable, table1.Sent]] = {}
-_SENT_KEPT = 1024
+_SENT_KEPT = 512
 
 
 def sent_of(msg: BidTable) -> table1.Sent:

@@ -448,8 +448,7 @@ class Simulator:
     def _receive_batch(self, dst: int, frames: Sequence[tuple[int, bytes]]) -> None:
         """Decode every frame, then step the core once with all the tables
         (``on_messages``), or once per message if it reads one at a time."""
-        read = ((src, self._read(dst, src, frame)) for src, frame in frames)
-        messages = [(src, msg) for src, msg in read if msg is not None]
+        messages = self._read_all(dst, frames)
         core = self.robots[dst]
         if self.batching[dst]:
             tables = [msg for _, msg in messages if isinstance(msg, BidTable)]
@@ -460,13 +459,29 @@ class Simulator:
             if self.robots[dst] is not None and (self._every_message or isinstance(msg, BidTable)):
                 self._perform(dst, core.on_message(msg, self.local(dst), self.ids[src]))
 
+    def _read_all(self, dst: int, frames: Sequence[tuple[int, bytes]]) -> list[tuple[int, Any]]:
+        """``_read`` of every frame, in order: (sender, message) of those the codec took;
+        a frame already decoded (a broadcast's copy) is looked up in place."""
+        cache, traffic, read = self._decode_cache, self.traffic, self._read
+        messages = []
+        for src, frame in frames:
+            msg = cache.get(frame)
+            if msg is None:
+                msg = read(dst, src, frame)
+                if msg is None:
+                    continue
+            else:
+                traffic.delivered += 1
+            messages.append((src, msg))
+        return messages
+
     def _decoded(self, frame: bytes) -> Any:
         """``decode(frame)``, once per distinct frame: a broadcast reaches every
         neighbour as the same bytes, and decoding equal bytes gives equal
         (immutable) messages; a corrupted copy differs and is decoded afresh."""
         msg = self._decode_cache.get(frame)
         if msg is None:
-            if len(self._decode_cache) > 4096:
+            if len(self._decode_cache) > 512:
                 self._decode_cache.clear()
             msg = self._decode_cache[frame] = self.decode(frame)
         return msg
@@ -536,8 +551,7 @@ class Simulator:
             return
         cuts = None if self._links_quiet else self.faults.at(self.now)
         for to, msg in out.sends:
-            dst = self.fleet.robot_index[to]
-            self._transmit(robot, dst, self.encode(msg), cuts)
+            self._transmit(robot, (self.fleet.robot_index[to],), self.encode(msg), cuts)
         if out.broadcast is None:
             return
         table = out.broadcast
@@ -550,41 +564,40 @@ class Simulator:
             targets = self.rotations[robot].targets(targets)
         elif out.named is not None:  # relayed news alone: the rotation and those it names
             targets = self.rotations[robot].narrowed(targets, out.named)
-        for dst in targets:
-            self._transmit(robot, dst, frame, cuts)
+        self._transmit(robot, targets, frame, cuts)
 
-    def _transmit(self, robot: int, dst: int, frame: bytes, cuts: Any) -> None:
-        """Offer ``frame`` to the link ``robot -> dst``; ``cuts`` None: no fault touches
-        any link now (no partition, flap or loss burst), so none is checked."""
-        traffic = self.traffic
-        traffic.sent += 1
-        traffic.bytes += len(frame)
-        extra_loss = 0.0
-        if cuts is not None:
-            src, dst_id = self.ids[robot], self.ids[dst]
-            if cuts.blocked(src, dst_id):
-                self._drop(robot, dst, "partition")
-                return
-            extra_loss = cuts.extra_loss(src, dst_id)
-        link = self._links[robot].get(dst)
-        if link is None:
-            link = self._links[robot][dst] = self.network.link(self.ids[robot], self.ids[dst])
-        copies, reason = link.send(frame, self.now, extra_loss)
-        if reason is not None:
-            self._drop(robot, dst, reason)
-            return
-        heap, now, until = self.heap, self.now, self.config.until
-        for at, payload, duplicate, corrupted in copies:
-            traffic.duplicated += duplicate
-            traffic.corrupted += corrupted
-            if not at <= until:  # beyond the horizon, or not finite: never delivered
-                self.past_horizon += 1
+    def _transmit(self, robot: int, targets: Sequence[int], frame: bytes, cuts: Any) -> None:
+        """Offer ``frame`` to the links ``robot -> dst`` for each of ``targets``, in order;
+        ``cuts`` None: no fault touches any link now (no partition, flap or loss burst),
+        so none is checked."""
+        traffic, links, now, until = self.traffic, self._links[robot], self.now, self.config.until
+        traffic.sent += len(targets)
+        traffic.bytes += len(frame) * len(targets)
+        for dst in targets:
+            extra_loss = 0.0
+            if cuts is not None:
+                src, dst_id = self.ids[robot], self.ids[dst]
+                if cuts.blocked(src, dst_id):
+                    self._drop(robot, dst, "partition")
+                    continue
+                extra_loss = cuts.extra_loss(src, dst_id)
+            link = links.get(dst)
+            if link is None:
+                link = links[dst] = self.network.link(self.ids[robot], self.ids[dst])
+            copies, reason = link.send(frame, now, extra_loss)
+            if reason is not None:
+                self._drop(robot, dst, reason)
                 continue
-            if self.batching[dst]:
-                self._buffer(dst, robot, at, payload)
-                continue
-            heapq.heappush(heap, (at, self.seq, "deliver", (dst, robot, payload, now)))
-            self.seq += 1
+            for at, payload, duplicate, corrupted in copies:
+                traffic.duplicated += duplicate
+                traffic.corrupted += corrupted
+                if not at <= until:  # beyond the horizon, or not finite: never delivered
+                    self.past_horizon += 1
+                elif self.batching[dst]:
+                    self._buffer(dst, robot, at, payload)
+                else:
+                    heapq.heappush(self.heap, (at, self.seq, "deliver", (dst, robot, payload, now)))
+                    self.seq += 1
 
     def _buffer(self, dst: int, src: int, at: float, frame: bytes) -> None:
         """Put a copy arriving at ``at`` in ``dst``'s socket buffer, to be read at the first
