@@ -62,10 +62,10 @@ from consensus.cbba import (
     BidState,
     decide,
 )
-from consensus.compiled import table1
+from consensus.compiled import bundle, table1
 from consensus.fleet import Fleet
 from consensus.messages import BidTable
-from consensus.scoring import Bids
+from consensus.scoring import Bids, insertion_bids_compiled
 
 
 # -- Table 1, compiled -------------------------------------------------------------
@@ -188,5 +188,26 @@ class MemoBidder(Bidder):
         if bids is None:
             if len(self._memo) >= self._MEMO_KEPT:
                 self._memo.clear()
-            bids = self._memo[key] = super()._bids()
+            bids = self._memo[key] = self._price()
         return bids
+
+    def _price(self) -> Bids:
+        """``Bidder._bids``; the standard rule's slot loop compiled, the same bits."""
+        if self.gain == "standard":
+            return insertion_bids_compiled(self.fleet, self.robot, self.path, self.starts)
+        return super()._bids()
+
+    def _best_task(self) -> int | None:
+        """``Bidder._best_task`` in one compiled pass (``consensus.bundle.best_task``)."""
+        bids = self._last_bids = self._bids()
+        state = self.state
+        task = bundle.best_task(
+            bids.bids,
+            self.known.view(np.int8),
+            state.winning_bids,
+            state.winners,
+            self.fleet.earliest,
+            self.robot,
+            BID_EPS,
+        )
+        return None if task < 0 else task

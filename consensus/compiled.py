@@ -6,14 +6,14 @@ bare "no module named".
 """
 
 try:
-    from consensus import table1, table_check
+    from consensus import bundle, table1, table_check
 except ImportError as exc:
     raise ImportError(
         "consensus's compiled kernels are not built: `python3 -m pip install -e .` "
         "compiles consensus/*.pyx (Cython)"
     ) from exc
 
-__all__ = ["table1", "table_check", "KERNELS"]
+__all__ = ["bundle", "table1", "table_check", "KERNELS"]
 
-KERNELS = (table1, table_check)
+KERNELS = (bundle, table1, table_check)
 """Every compiled module, for the test that they are built from the current source."""

@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from consensus.compiled import bundle
 from consensus.fleet import Fleet, FloatArray
 
 IntArray = npt.NDArray[np.int64]
@@ -118,6 +119,30 @@ def insertion_bids(fleet: Fleet, robot: int, path: Sequence[int], starts: Sequen
         better = ok & (begin < best.starts - TIME_EPS)
         best.starts[better] = begin[better]
         best.slots[better] = slot
+    return _priced(fleet, robot, path, best, best.starts)
+
+
+def insertion_bids_compiled(
+    fleet: Fleet, robot: int, path: Sequence[int], starts: Sequence[float]
+) -> Bids:
+    """``insertion_bids``, its slot loop compiled (``consensus.bundle.insertion_starts``):
+    the same bids, slots and starts, bit for bit."""
+    best = _empty(fleet.n_tasks)
+    bundle.insertion_starts(
+        fleet.available_at,
+        fleet.robot_task_distance,
+        fleet.task_task_distance,
+        fleet.earliest,
+        fleet.latest,
+        fleet.duration,
+        robot,
+        float(fleet.speed[robot]),
+        np.array(path, dtype=np.int64),
+        np.array(starts, dtype=np.float64),
+        TIME_EPS,
+        best.starts,
+        best.slots,
+    )
     return _priced(fleet, robot, path, best, best.starts)
 
 
