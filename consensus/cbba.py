@@ -343,10 +343,12 @@ class Bidder:
 
     def release_outbid(self) -> bool:
         """Drop the first outbid task and all added after it (eq. 6-7)."""
-        lost = next(
-            (n for n, j in enumerate(self.bundle) if self.state.winners[j] != self.robot), None
-        )
-        if lost is None:
+        winners, robot, lost = self.state.winners, self.robot, 0
+        for j in self.bundle:  # a plain loop: the bundle is short, a generator costs more
+            if winners[j] != robot:
+                break
+            lost += 1
+        else:
             return False
         for j in self.bundle[lost + 1 :]:
             self.state.winning_bids[j] = 0.0

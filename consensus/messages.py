@@ -195,10 +195,15 @@ class BidTable:
         """The table whose fields are these arrays' ``tolist()`` tuples, validated on the
         arrays: a 1-D float64 array lists exactly Python floats and an int64 one exactly
         Python ints in wire range, so finite bids and stamps and winners in the roster
-        (numpy, C speed) are the same rules as the field checks, item by item."""
+        are the same rules as the field checks, item by item.  ``table_check.tuples_of``
+        checks and builds a valid table in one compiled pass; the numpy checks after it
+        name what is wrong with one that is not."""
         kinds = (winning_bids.dtype, winners.dtype, timestamps.dtype)
         if kinds != _ARRAY_KINDS or {winning_bids.ndim, winners.ndim, timestamps.ndim} != {1}:
             raise UsageError(f"cbba.bids: expected 1-D float64, int64, float64 arrays, got {kinds}")
+        fields = table_check.tuples_of(sender, winning_bids, winners, timestamps)
+        if fields is not None:  # checked and built in one compiled pass
+            return cls._checked(sender, *fields)
         if type(sender) is not int or not (
             np.isfinite(winning_bids).all() and np.isfinite(timestamps).all()
         ):

@@ -41,6 +41,8 @@ the protocol.
 
 import numpy as np
 
+from cpython.float cimport PyFloat_AS_DOUBLE
+from cpython.mem cimport PyMem_Free, PyMem_Malloc
 from libc.math cimport fabs
 from libc.string cimport memcpy
 
@@ -74,34 +76,40 @@ cdef class Sent:
     cdef readonly long long sender
     cdef readonly bint exact
     """Every bid is exactly the float it is read as."""
-    cdef long long[::1] winners
-    cdef double[::1] bids
-    cdef double[::1] stamps
+    cdef readonly Py_ssize_t n_tasks, n_robots
+    cdef long long* winners
+    cdef double* bids
+    cdef double* stamps
 
-    def __init__(self, long long sender, tuple winners, tuple bids, tuple stamps):
-        cdef Py_ssize_t n_tasks = len(winners), j
+    def __cinit__(self, long long sender, tuple winners, tuple bids, tuple stamps):
+        cdef Py_ssize_t n_tasks = len(winners), n_robots = len(stamps), j
+        cdef double value
         if len(bids) != n_tasks:
             raise ValueError("table1.Sent: winners and bids disagree in length")
-        self.sender = sender
-        self.winners = np.fromiter(winners, dtype=np.int64, count=n_tasks)
-        self.bids = np.empty(n_tasks, dtype=np.float64)
-        self.stamps = np.empty(len(stamps), dtype=np.float64)
-        self.exact = True
+        self.sender, self.n_tasks, self.n_robots, self.exact = sender, n_tasks, n_robots, True
+        self.winners = <long long*>PyMem_Malloc(max(n_tasks, 1) * sizeof(long long))
+        self.bids = <double*>PyMem_Malloc(max(n_tasks, 1) * sizeof(double))
+        self.stamps = <double*>PyMem_Malloc(max(n_robots, 1) * sizeof(double))
+        if self.winners == NULL or self.bids == NULL or self.stamps == NULL:
+            raise MemoryError()
         for j in range(n_tasks):
+            self.winners[j] = winners[j]
             bid = bids[j]
-            self.bids[j] = bid
-            if type(bid) is not float and self.bids[j] != bid:
-                self.exact = False  # an int no float equals: compared as sent
-        for j in range(len(stamps)):
-            self.stamps[j] = stamps[j]
+            if type(bid) is float:
+                self.bids[j] = PyFloat_AS_DOUBLE(bid)
+            else:  # an int (legal on the wire): compared as sent if no float equals it
+                value = bid
+                self.bids[j] = value
+                if value != bid:
+                    self.exact = False
+        for j in range(n_robots):
+            stamp = stamps[j]
+            self.stamps[j] = PyFloat_AS_DOUBLE(stamp) if type(stamp) is float else <double>stamp
 
-    @property
-    def n_tasks(self):
-        return self.winners.shape[0]
-
-    @property
-    def n_robots(self):
-        return self.stamps.shape[0]
+    def __dealloc__(self):
+        PyMem_Free(self.winners)
+        PyMem_Free(self.bids)
+        PyMem_Free(self.stamps)
 
 
 cdef class Board:
@@ -159,10 +167,7 @@ cdef class Board:
 
     cpdef int merge(self, long long receiver, Sent sent) except -3:
         """Table 1 with ``sent``, in place (see the module doc for the result)."""
-        if not (
-            sent.winners.shape[0] == self.winners.shape[0]
-            and sent.stamps.shape[0] == self.stamps.shape[0]
-        ):
+        if not (sent.n_tasks == self.winners.shape[0] and sent.n_robots == self.stamps.shape[0]):
             raise ValueError("table1.merge: the arrays, the table and the roster disagree")
         return self._merge(receiver, sent, False, 0.0)
 
@@ -179,8 +184,8 @@ cdef class Board:
         if self._heard_at is None:
             raise ValueError("table1.Board.step: take() was given no heard_at and suspected")
         if (
-            sent.winners.shape[0] != self.winners.shape[0]
-            or sent.stamps.shape[0] != self.stamps.shape[0]
+            sent.n_tasks != self.winners.shape[0]
+            or sent.n_robots != self.stamps.shape[0]
             or k == receiver
             or not 0 <= k < self.stamps.shape[0]
             or sent.stamps[k] < self.stamps[k]
@@ -204,9 +209,11 @@ cdef class Board:
     cdef int _merge(self, long long receiver, Sent sent, bint hear, double now) except -3:
         cdef Py_ssize_t n_tasks = self.winners.shape[0], n_robots = self.stamps.shape[0], j, m, n
         cdef long long sender = sent.sender
-        cdef long long[::1] winners = self.winners, msg_winners = sent.winners
+        cdef long long[::1] winners = self.winners
         cdef double[::1] bids = self.bids, stamps = self.stamps
-        cdef double[::1] msg_bids = sent.bids, msg_stamps = sent.stamps
+        cdef long long* msg_winners = sent.winners
+        cdef double* msg_bids = sent.bids
+        cdef double* msg_stamps = sent.stamps
         cdef bint acted = False
         cdef long long z_k, z_i
         cdef double y_k, y_i, s_im, s_km
@@ -253,7 +260,7 @@ cdef class Board:
                 self.known[j] = 1
         return 1 if acted else 0
 
-    cdef inline void _merge_stamps(self, double[::1] msg_stamps, bint hear, double now) noexcept:
+    cdef inline void _merge_stamps(self, const double* msg_stamps, bint hear, double now) noexcept:
         """eq. (5): s_im = max(s_im, s_km); a tie keeps ours (as numpy's maximum).
         ``hear``: robot m, whose stamp advanced, is heard at ``now``."""
         cdef Py_ssize_t m

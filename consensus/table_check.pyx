@@ -16,7 +16,10 @@ field checks, which accept what is legal but rarer (int bids, say) and name
 what is wrong.
 """
 
-from cpython.long cimport PyLong_AsLongLongAndOverflow
+from cpython.float cimport PyFloat_FromDouble
+from cpython.long cimport PyLong_AsLongLongAndOverflow, PyLong_FromLongLong
+from cpython.ref cimport Py_INCREF
+from cpython.tuple cimport PyTuple_New, PyTuple_SET_ITEM
 from libc.math cimport isfinite
 
 
@@ -47,3 +50,38 @@ def valid_fields(object sender, object bids, object winners, object stamps):
         if overflow or value < -1 or value >= n_robots:
             return False
     return True
+
+
+def tuples_of(object sender, const double[:] bids, const long long[:] winners,
+              const double[:] stamps):
+    """The fields ``BidTable.of_arrays`` builds -- each array as a tuple of Python
+    floats or ints -- in one pass that also checks them by the rules ``valid_fields``
+    checks: None when any fails (``of_arrays`` then names what is wrong)."""
+    cdef Py_ssize_t n_tasks = bids.shape[0], n_robots = stamps.shape[0], j
+    cdef long long value
+    cdef tuple b, w, s
+    cdef int overflow = 0
+    if type(sender) is not int or winners.shape[0] != n_tasks:
+        return None
+    value = PyLong_AsLongLongAndOverflow(sender, &overflow)
+    if overflow or not 0 <= value < n_robots:
+        return None
+    for j in range(n_tasks):
+        if not isfinite(bids[j]) or not -1 <= winners[j] < n_robots:
+            return None
+    for j in range(n_robots):
+        if not isfinite(stamps[j]):
+            return None
+    b, w, s = PyTuple_New(n_tasks), PyTuple_New(n_tasks), PyTuple_New(n_robots)
+    for j in range(n_tasks):
+        _put(b, j, PyFloat_FromDouble(bids[j]))
+        _put(w, j, PyLong_FromLongLong(winners[j]))
+    for j in range(n_robots):
+        _put(s, j, PyFloat_FromDouble(stamps[j]))
+    return b, w, s
+
+
+cdef inline void _put(tuple t, Py_ssize_t j, object item):
+    """PyTuple_SET_ITEM, which steals a reference: give it one."""
+    Py_INCREF(item)
+    PyTuple_SET_ITEM(t, j, item)
