@@ -46,6 +46,7 @@ trace.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from typing import Any
 
 import numpy as np
@@ -137,7 +138,7 @@ def new_board() -> table1.Board:
     return table1.Board(_EFFECT, BID_EPS)
 
 
-_SENT: dict[int, tuple[BidTable, table1.Sent]] = {}
+_SENT: OrderedDict[int, tuple[BidTable, table1.Sent]] = OrderedDict()
 _SENT_KEPT = 512
 
 
@@ -150,7 +151,7 @@ def sent_of(msg: BidTable) -> table1.Sent:
         return hit[1]
     sent = table1.Sent(msg.sender, msg.winners, msg.winning_bids, msg.timestamps)
     if len(_SENT) >= _SENT_KEPT:
-        del _SENT[next(iter(_SENT))]
+        _SENT.popitem(last=False)  # oldest first; a dict's first key is O(deleted) to find
     _SENT[id(msg)] = (msg, sent)
     return sent
 

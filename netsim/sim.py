@@ -89,12 +89,14 @@ cut or lossier.  None of this changes an event, a draw or its order.
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import heapq
 import json
 import math
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -113,6 +115,9 @@ from netsim.lies import tell
 from netsim.links import LinkModel, Network
 from netsim.storage import MemoryStorage
 from netsim.topology import RepairRotation
+
+YOUNG_THRESHOLD = 20_000
+"""The collector's first threshold while a simulator runs (``fewer_collections``)."""
 
 Encode = Callable[[Any], bytes]
 Decode = Callable[[bytes], Any]
@@ -255,6 +260,12 @@ class Simulator:
 
     # -- the event loop ---------------------------------------------------------
     def run(self) -> SimResult:
+        """Run to the horizon (see the module doc), collecting cyclic garbage less often
+        meanwhile (``fewer_collections``)."""
+        with fewer_collections():
+            return self._run()
+
+    def _run(self) -> SimResult:
         instants: dict[float, list[int]] = {}
         for j, task in enumerate(self.fleet.tasks):
             instants.setdefault(task.arrival, []).append(j)
@@ -714,6 +725,21 @@ class Simulator:
             if any(not np.array_equal(rows[0], row) for row in rows[1:]):
                 return False
         return True
+
+
+@contextmanager
+def fewer_collections(young: int = YOUNG_THRESHOLD) -> Iterator[None]:
+    """Raise the cyclic collector's first threshold to at least ``young`` for the block,
+    then restore it.  A run allocates millions of short-lived containers (tables,
+    heap entries, trace events); at Python's default of 700 the collector ran ~430
+    times in ``bench sim`` 200x400 and took 1.07 s of its ~9; at 20,000 it took 0.1-0.2 s.
+    Nothing in a run depends on when garbage is collected, so no event changes."""
+    thresholds = gc.get_threshold()
+    gc.set_threshold(max(thresholds[0], young), *thresholds[1:])
+    try:
+        yield
+    finally:
+        gc.set_threshold(*thresholds)
 
 
 def first_instant(phase: float, period: float, at: float) -> int | None:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import zlib
+from collections import OrderedDict
 from typing import Any
 
 import msgpack
@@ -103,7 +104,7 @@ def _body(msg: Any) -> tuple[str, list[Any]]:
     return kind, [getattr(msg, name) for name in _names(type(msg))]
 
 
-_PACKED: dict[int, tuple[Any, msgpack.ExtType]] = {}
+_PACKED: OrderedDict[int, tuple[Any, msgpack.ExtType]] = OrderedDict()
 _PACKED_KEPT = 4096
 
 
@@ -116,7 +117,7 @@ def _nested(obj: Any) -> msgpack.ExtType:
         return hit[1]
     ext = msgpack.ExtType(NESTED, msgpack.packb(_body(obj), default=_nested, use_bin_type=True))
     if len(_PACKED) >= _PACKED_KEPT:
-        del _PACKED[next(iter(_PACKED))]  # oldest first
+        _PACKED.popitem(last=False)  # oldest first; a dict's first key is O(deleted) to find
     _PACKED[id(obj)] = (obj, ext)
     return ext
 

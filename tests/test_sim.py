@@ -1168,3 +1168,24 @@ def test_in_range_is_the_range_graphs_neighbourhood(positions, range_m):
     graph = build_graph("range", positions, range_m=range_m)
     for robot in range(len(positions)):
         assert in_range(positions, robot, range_m) == sorted(graph[robot])
+
+
+def test_a_run_collects_garbage_less_often_and_restores_the_collector():
+    """``fewer_collections``: the first threshold is at least ``YOUNG_THRESHOLD`` inside,
+    never lowered, and restored afterwards -- after an error too."""
+    import gc
+
+    from netsim.sim import YOUNG_THRESHOLD, fewer_collections
+
+    before = gc.get_threshold()
+    with fewer_collections():
+        assert gc.get_threshold() == (max(before[0], YOUNG_THRESHOLD), *before[1:])
+    assert gc.get_threshold() == before
+    gc.set_threshold(50_000, *before[1:])
+    try:
+        with pytest.raises(RuntimeError), fewer_collections():
+            assert gc.get_threshold()[0] == 50_000  # a higher threshold is kept
+            raise RuntimeError("inside")
+        assert gc.get_threshold()[0] == 50_000
+    finally:
+        gc.set_threshold(*before)
