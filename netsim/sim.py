@@ -81,10 +81,12 @@ Cost: the loop dispatches through a dict of bound handlers; every frame is
 encoded once per send and decoded once per distinct byte string (a broadcast
 reaches all neighbours as one frame; a corrupted copy is decoded afresh, and
 rejected); each sender keeps its ``Link`` objects (the network's own, so
-model swaps reach them); and the partition/loss-burst checks are skipped
-while the fault state has no partition, flap or loss burst at all
-(``_links_quiet``, recomputed after every fault), since then no link can be
-cut or lossier.  None of this changes an event, a draw or its order.
+model swaps reach them) and offers a broadcast to all its links in one loop
+(``_transmit``); the partition/loss-burst checks are skipped while the fault
+state has no partition, flap or loss burst at all (``_links_quiet``,
+recomputed after every fault), since then no link can be cut or lossier; and
+the cyclic garbage collector runs at a higher threshold for the run
+(``fewer_collections``).  None of this changes an event, a draw or its order.
 """
 
 from __future__ import annotations
