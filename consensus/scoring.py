@@ -28,8 +28,9 @@ Two bid rules price a task ``j`` not yet in the path:
 Both are vectorised over every task at once (numpy), looping only over the
 ``len(path) + 1`` slots.  ``insertion_bids_compiled`` is the standard rule with
 its slot loop in C (``consensus.bundle``), the same bits; the simulator's and
-agents' bidders (``cbba_fast.MemoBidder``) use it, the plain ``Bidder`` this code.  Travel uses the fleet's distance matrices, so a
-roadmap distance handed to ``Fleet`` changes bids and schedules alike.
+agents' bidders (``cbba_fast.MemoBidder``) use it, the plain ``Bidder`` this code.
+Travel uses the fleet's distance matrices, so a roadmap distance handed to
+``Fleet`` changes bids and schedules alike.
 """
 
 from __future__ import annotations
