@@ -95,7 +95,9 @@ def run_study(name: str, mode: str, out: Path, figures: Path, *, fast: bool, reu
             raise UsageError(f"--reuse: {csv} does not exist; run without --reuse first")
     else:
         began = time.perf_counter()
-        summary = run_experiment(exp, out, progress=sys.stderr.isatty(), mode=mode)
+        summary = run_experiment(
+            exp, out, progress=sys.stderr.isatty(), mode=mode, written=[figures.parent]
+        )
         wall = time.perf_counter() - began
         for failure in summary["failed"]:
             print(f"  failed: {failure}", file=sys.stderr)

@@ -186,15 +186,18 @@ def run_experiment(
     progress: bool = True,
     on_row: Callable[[Mapping[str, Any]], None] | None = None,
     mode: str = "sim",
+    written: Sequence[Path] = (),
 ) -> dict[str, Any]:
-    """Run every trial not yet in ``OUT/NAME.csv``; return a summary."""
+    """Run every trial not yet in ``OUT/NAME.csv``; return a summary.  The rows name
+    the commit they were measured on; changes under ``out`` and ``written`` (what the
+    caller itself writes meanwhile, such as figures) do not make it read dirty."""
     if mode not in MODES:
         raise UsageError(f"--mode: expected one of {', '.join(MODES)}, got {mode!r}")
     if mode == "live":
         for trial in trials(exp):
             check_live(trial)  # refuse the whole grid before starting anything
     results = Results(out / f"{exp.name}.csv")
-    sha = commit(ignore=[out])
+    sha = commit(ignore=[out, *written])
     grid = [(trial, scenario_hash(trial, mode)) for trial in trials(exp)]
     todo = [(t, d) for t, d in grid if (t.algorithm, str(t.seed), d) not in results.done]
     summary: dict[str, Any] = {

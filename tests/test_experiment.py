@@ -705,3 +705,25 @@ def test_a_study_names_the_commits_its_rows_were_measured_on():
     rows = [{"commit": "b"}, {"commit": "a"}, {"commit": "b"}, {"commit": ""}]
     assert measured_on(rows) == "`b` (2 rows), `a` (1 row), `unknown` (1 row)"
     assert measured_on([{"commit": "a"}] * 3) == "`a`"
+
+
+def test_a_studys_rows_ignore_the_figures_and_page_the_results_command_writes(
+    monkeypatch, tmp_path
+):
+    """``experiments.results`` draws each study's figures into docs/ before running the
+    next study: the next study's rows must not read "-dirty" for that reason, so it
+    hands ``run_experiment`` the docs directory as written, with the CSV directory."""
+    from experiments import results
+
+    seen = {}
+
+    def fake_run(exp, out, **kwargs):
+        seen.update(kwargs, out=out)
+        raise KeyboardInterrupt  # stop before reading rows: only the call matters here
+
+    monkeypatch.setattr(results, "run_experiment", fake_run)
+    with pytest.raises(KeyboardInterrupt):
+        results.run_study(
+            "crash", "sim", tmp_path / "data", tmp_path / "docs" / "figures", fast=True, reuse=False
+        )
+    assert seen["out"] == tmp_path / "data" and seen["written"] == [tmp_path / "docs"]
