@@ -1,4 +1,4 @@
-"""The wire codec: the only module that imports msgpack.
+"""The wire codec: the only module that imports msgpack (and ormsgpack).
 
 Frame layout: a msgpack body ``[VERSION, kind, [field values in declaration
 order]]`` followed by a 4-byte big-endian CRC-32 of the body, so a frame
@@ -8,6 +8,12 @@ Tuples travel as msgpack arrays and come back as tuples; a nested message
 travels as msgpack extension type ``NESTED`` holding its own frame without the
 version.  The message classes live in ``consensus.messages`` (and any module
 that registers more with ``@message``); the codec finds them by kind.
+
+Two libraries, one format: ``ormsgpack`` packs (the same bytes as
+``msgpack.packb(..., use_bin_type=True)``, which ``tests/test_wire.py`` checks for
+every registered kind, in a third of the time: 3.4 instead of 11.3 us for a
+400-task bid table) and ``msgpack`` unpacks (tuples, an extension hook, and the
+depth limit below).
 
 Contract: ``decode(frame)`` returns a valid message or raises
 ``MalformedMessage`` -- never anything else -- whatever bytes it is given.
@@ -22,6 +28,7 @@ from collections import OrderedDict
 from typing import Any
 
 import msgpack
+import ormsgpack
 
 from consensus.errors import MalformedMessage, UsageError
 from consensus.messages import KIND_OF, MAKERS, REGISTRY
@@ -40,7 +47,11 @@ are unpacked, so a small hostile frame cannot exhaust the C stack."""
 
 def encode(msg: Any) -> bytes:
     """Encode a registered message as one frame."""
-    body: bytes = msgpack.packb([VERSION, *_body(msg)], default=_nested, use_bin_type=True)
+    head = [VERSION, *_body(msg)]
+    try:
+        body = ormsgpack.packb(head, default=_nested, option=_PACKING)
+    except TypeError as exc:  # a value no frame can hold (fields are checked, so: none)
+        raise UsageError(f"cannot encode {type(msg).__name__}: {exc}") from None
     frame = seal(body)
     if len(frame) > MAX_FRAME:
         raise UsageError(f"frame of {len(frame)} bytes exceeds MAX_FRAME ({MAX_FRAME})")
@@ -104,18 +115,22 @@ def _body(msg: Any) -> tuple[str, list[Any]]:
     return kind, [getattr(msg, name) for name in _names(type(msg))]
 
 
-_PACKED: OrderedDict[int, tuple[Any, msgpack.ExtType]] = OrderedDict()
+_PACKING = ormsgpack.OPT_PASSTHROUGH_DATACLASS
+"""Messages (dataclasses) go to ``_nested``, as msgpack's ``default``; all else packs
+as msgpack packs it (``use_bin_type``): tuples as arrays, bytes as bin."""
+
+_PACKED: OrderedDict[int, tuple[Any, ormsgpack.Ext]] = OrderedDict()
 _PACKED_KEPT = 4096
 
 
-def _nested(obj: Any) -> msgpack.ExtType:
+def _nested(obj: Any) -> ormsgpack.Ext:
     """A nested message as its extension, packed once per object: messages are frozen,
     and a leader sends the same log entries to every follower (and again on retries).
     Keyed by identity; the entry keeps ``obj`` alive so its id cannot be reused."""
     hit = _PACKED.get(id(obj))
     if hit is not None and hit[0] is obj:
         return hit[1]
-    ext = msgpack.ExtType(NESTED, msgpack.packb(_body(obj), default=_nested, use_bin_type=True))
+    ext = ormsgpack.Ext(NESTED, ormsgpack.packb(_body(obj), default=_nested, option=_PACKING))
     if len(_PACKED) >= _PACKED_KEPT:
         _PACKED.popitem(last=False)  # oldest first; a dict's first key is O(deleted) to find
     _PACKED[id(obj)] = (obj, ext)

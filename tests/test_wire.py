@@ -45,6 +45,8 @@ from swarm import wire
 with contextlib.suppress(ImportError):  # registers the raft kinds, when that module exists
     importlib.import_module("consensus.raft_messages")
 
+for _registers in ("consensus.ledger_commands", "consensus.robot", "swarm.drive"):
+    importlib.import_module(_registers)  # the modules that register messages of their own
 KINDS = sorted(REGISTRY)
 FUZZ = settings(
     max_examples=200,
@@ -194,10 +196,17 @@ def fields_of(msg: Any) -> list[Any]:
     return [getattr(msg, f.name) for f in dataclasses.fields(msg)]
 
 
+def msgpack_nested(obj: Any) -> msgpack.ExtType:
+    """A nested message as msgpack itself packs it (``wire`` packs with ormsgpack)."""
+    return msgpack.ExtType(
+        wire.NESTED, msgpack.packb(wire._body(obj), default=msgpack_nested, use_bin_type=True)
+    )
+
+
 def frame_of(kind: Any, fields: Any, version: Any = wire.VERSION) -> bytes:
     """A frame built by hand, nested messages packed as the codec packs them."""
     return wire.seal(
-        msgpack.packb([version, kind, fields], default=wire._nested, use_bin_type=True)
+        msgpack.packb([version, kind, fields], default=msgpack_nested, use_bin_type=True)
     )
 
 
@@ -234,6 +243,7 @@ def test_every_registered_message_round_trips(kind: str, data: st.DataObject) ->
     ):
         assert type(got) is type(sent), name  # tuples stay tuples, ints stay ints
     assert wire.encode(back) == frame
+    assert frame == frame_of(kind, fields_of(msg)), "ormsgpack packs what msgpack would"
     version, sent_kind, _ = msgpack.unpackb(frame[:-4], ext_hook=lambda c, d: (c, d))
     assert (version, sent_kind) == (wire.VERSION, kind)
     assert wire.kind_of(frame) == kind
