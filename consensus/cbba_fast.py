@@ -46,7 +46,6 @@ trace.
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from typing import Any
 
 import numpy as np
@@ -65,6 +64,7 @@ from consensus.cbba import (
 )
 from consensus.compiled import bundle, table1
 from consensus.fleet import Fleet
+from consensus.memo import IdentityMemo
 from consensus.messages import BidTable
 from consensus.scoring import Bids, insertion_bids_compiled
 
@@ -138,21 +138,18 @@ def new_board() -> table1.Board:
     return table1.Board(_EFFECT, BID_EPS)
 
 
-_SENT: OrderedDict[int, tuple[BidTable, table1.Sent]] = OrderedDict()
-_SENT_KEPT = 512
+_SENT: IdentityMemo[table1.Sent] = IdentityMemo(512)
+"""Tables' C arrays: a frame is read within ~40 ms of virtual time of its sending."""
 
 
 def sent_of(msg: BidTable) -> table1.Sent:
     """``msg`` as C arrays (``table1.Sent``), converted once per table: a broadcast
-    reaches each neighbour as the same decoded table.  Keyed by identity; the entry
-    keeps ``msg`` alive so its id cannot be reused, and the oldest goes first."""
-    hit = _SENT.get(id(msg))
-    if hit is not None and hit[0] is msg:
-        return hit[1]
-    sent = table1.Sent(msg.sender, msg.winners, msg.winning_bids, msg.timestamps)
-    if len(_SENT) >= _SENT_KEPT:
-        _SENT.popitem(last=False)  # oldest first; a dict's first key is O(deleted) to find
-    _SENT[id(msg)] = (msg, sent)
+    reaches each neighbour as the same decoded table (``consensus.memo``)."""
+    sent = _SENT.get(msg)
+    if sent is None:
+        sent = _SENT.put(
+            msg, table1.Sent(msg.sender, msg.winners, msg.winning_bids, msg.timestamps)
+        )
     return sent
 
 

@@ -24,13 +24,13 @@ from __future__ import annotations
 
 import dataclasses
 import zlib
-from collections import OrderedDict
 from typing import Any
 
 import msgpack
 import ormsgpack
 
 from consensus.errors import MalformedMessage, UsageError
+from consensus.memo import IdentityMemo
 from consensus.messages import KIND_OF, MAKERS, REGISTRY
 
 VERSION = 1
@@ -119,21 +119,17 @@ _PACKING = ormsgpack.OPT_PASSTHROUGH_DATACLASS
 """Messages (dataclasses) go to ``_nested``, as msgpack's ``default``; all else packs
 as msgpack packs it (``use_bin_type``): tuples as arrays, bytes as bin."""
 
-_PACKED: OrderedDict[int, tuple[Any, ormsgpack.Ext]] = OrderedDict()
-_PACKED_KEPT = 4096
+_PACKED: IdentityMemo[ormsgpack.Ext] = IdentityMemo(4096)
+"""Nested messages' extensions (``consensus.memo``)."""
 
 
 def _nested(obj: Any) -> ormsgpack.Ext:
     """A nested message as its extension, packed once per object: messages are frozen,
-    and a leader sends the same log entries to every follower (and again on retries).
-    Keyed by identity; the entry keeps ``obj`` alive so its id cannot be reused."""
-    hit = _PACKED.get(id(obj))
-    if hit is not None and hit[0] is obj:
-        return hit[1]
-    ext = ormsgpack.Ext(NESTED, ormsgpack.packb(_body(obj), default=_nested, option=_PACKING))
-    if len(_PACKED) >= _PACKED_KEPT:
-        _PACKED.popitem(last=False)  # oldest first; a dict's first key is O(deleted) to find
-    _PACKED[id(obj)] = (obj, ext)
+    and a leader sends the same log entries to every follower (and again on retries)."""
+    ext = _PACKED.get(obj)
+    if ext is None:
+        body = ormsgpack.packb(_body(obj), default=_nested, option=_PACKING)
+        ext = _PACKED.put(obj, ormsgpack.Ext(NESTED, body))
     return ext
 
 

@@ -825,3 +825,19 @@ def test_of_fields_accepts_and_refuses_exactly_what_the_field_checks_do(
     assert made == expected
     if made is not UsageError:
         assert [type(getattr(made, n)) for n in names] == [type(f) for f in fields]
+
+
+def test_an_identity_memo_answers_for_the_object_itself_and_drops_the_oldest() -> None:
+    """``consensus.memo.IdentityMemo`` (the codec's nested-message memo, and the one of
+    tables' C arrays): a hit only for the very object kept, the oldest entry first out."""
+    from consensus.memo import IdentityMemo
+
+    memo: IdentityMemo[str] = IdentityMemo(2)
+    a, b, c = [1.5], [2.5], [3.5]  # lists: equal literals are never one object
+    assert memo.put(a, "a") == "a" and memo.get(a) == "a"
+    assert memo.get([1.5]) is None  # equal, but another object
+    memo.put(b, "b")
+    memo.put(c, "c")
+    assert (memo.get(a), memo.get(b), memo.get(c), len(memo)) == (None, "b", "c", 2)
+    with pytest.raises(ValueError):
+        IdentityMemo(0)
